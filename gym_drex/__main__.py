@@ -1,0 +1,5 @@
+import sys
+
+from gym_drex.cli import main
+
+sys.exit(main())

@@ -1,0 +1,73 @@
+"""The ``gym-drex`` command line.
+
+Each verb lives in :mod:`gym_drex.commands` as a module with ``add_parser(subparsers)``
+and ``run(args) -> int``. Verb modules import nothing heavy at import time, so
+``gym-drex --help`` and the runtime verbs (``models``) never load torch.
+
+Example:
+    >>> main(["--version"])  # doctest: +SKIP
+    gym-drex 0.1.0
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+__all__ = ["main", "build_parser"]
+
+_VERBS = ("fit", "demos", "train", "bench", "models")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Build the top-level parser with one sub-parser per verb.
+
+    Example:
+        >>> parser = build_parser()
+        >>> parser.prog
+        'gym-drex'
+    """
+    from gym_drex import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="gym-drex",
+        description="Learn reward functions from demonstrations (D-REX) and serve them "
+        "as Gymnasium environments.",
+    )
+    parser.add_argument("--version", action="version", version=f"gym-drex {__version__}")
+    sub = parser.add_subparsers(dest="verb", metavar="VERB")
+    for verb in _VERBS:
+        try:
+            module = importlib.import_module(f"gym_drex.commands.{verb}")
+        except ModuleNotFoundError as e:  # a verb whose module is not written yet
+            if e.name != f"gym_drex.commands.{verb}":
+                raise
+            continue
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``gym-drex``; returns the process exit status.
+
+    Example:
+        >>> main(["models", "--help"])  # doctest: +SKIP
+    """
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "func", None) is None:
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("gym-drex: interrupted; nothing was written", file=sys.stderr)
+        return 130
+    except (ValueError, FileNotFoundError, FileExistsError, ImportError, KeyError) as e:
+        print(f"gym-drex {args.verb}: error: {e}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
