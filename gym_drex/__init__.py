@@ -19,9 +19,6 @@ from typing import Any
 
 __version__ = "0.1.0"
 
-from gym_drex.demos import Demonstrations  # noqa: E402  (numpy-only)
-from gym_drex.reward_model import RewardModel  # noqa: E402
-from gym_drex.wrappers import LearnedRewardVectorWrapper, LearnedRewardWrapper  # noqa: E402
 from gym_drex.registration import make_env, register_models  # noqa: E402
 
 __all__ = [
@@ -37,9 +34,13 @@ __all__ = [
     "FitResult",
 ]
 
-# The training half is torch-only: resolve it on first attribute access
+# Resolve public names on first attribute access (the training half is torch-only)
 # (the pattern of gymnasium/wrappers/__init__.py) so `import gym_drex` stays light.
 _LAZY = {
+    "Demonstrations": "gym_drex.demos",
+    "RewardModel": "gym_drex.reward_model",
+    "LearnedRewardWrapper": "gym_drex.wrappers",
+    "LearnedRewardVectorWrapper": "gym_drex.wrappers",
     "fit": "gym_drex.fit.pipeline",
     "FitConfig": "gym_drex.fit.config",
     "FitResult": "gym_drex.fit.pipeline",
