@@ -1,0 +1,213 @@
+"""Register one ``DREX-<Env>-v<k>`` Gymnasium id per reward model in the store.
+
+``import gym_drex`` calls :func:`register_models`, so both ``gym.make("DREX-...")``
+after the import and ``gym.make("gym_drex:DREX-...")`` anywhere (Gymnasium imports
+the module named before the colon, then looks the id up) find the models.
+
+A registered id builds its base env with ``gym.make(env_id, **env_kwargs)`` and wraps
+it in :class:`~gym_drex.wrappers.LearnedRewardWrapper`. The kwargs given to
+``gym.make`` reach the base env, except ``reward_model`` which swaps the model. The
+time limit stays the base env's: the DREX spec carries the base spec's
+``max_episode_steps`` and the base env is built without its own
+:class:`~gymnasium.wrappers.TimeLimit`, so there is exactly one and
+``gym.make(id, max_episode_steps=N)`` can lengthen or shorten episodes.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+__all__ = ["register_models", "make_env", "make_registered_env", "make_registered_vector_env"]
+
+_ENTRY_POINT = "gym_drex.registration:make_registered_env"
+_VECTOR_ENTRY_POINT = "gym_drex.registration:make_registered_vector_env"
+
+
+def _base_max_episode_steps(env_id: str) -> int | None:
+    """The base env's registered time limit, without importing any namespace module."""
+    spec = gym.registry.get(env_id)
+    return None if spec is None else spec.max_episode_steps
+
+
+def make_env(
+    base_env_id: str | gym.envs.registration.EnvSpec,
+    reward_model: Any,
+    **env_kwargs: Any,
+) -> gym.Env:
+    """Make any Gymnasium env and replace its reward with a learned one.
+
+    Args:
+        base_env_id: a Gymnasium id (``"module:Env-v0"`` works too) or an EnvSpec.
+        reward_model: a ``.onnx`` file, a model folder or a loaded
+            :class:`~gym_drex.reward_model.RewardModel`.
+        **env_kwargs: passed to :func:`gymnasium.make` (``render_mode``,
+            ``max_episode_steps``, the env's own kwargs ...).
+
+    Returns:
+        ``LearnedRewardWrapper(gym.make(base_env_id, **env_kwargs), reward_model)``.
+
+    Example:
+        >>> from gym_drex.testing import make_linear_model
+        >>> import tempfile, pathlib
+        >>> path = make_linear_model(pathlib.Path(tempfile.mkdtemp()) / "m.onnx",
+        ...                          env_id="Pendulum-v1", obs_dim=3)
+        >>> env = make_env("Pendulum-v1", reward_model=path)
+        >>> obs, info = env.reset(seed=0)
+        >>> obs, rew, term, trunc, info = env.step(env.action_space.sample())
+        >>> "original_env_rew" in info
+        True
+
+    Raises:
+        ValueError: if the model's observation space does not match the env's.
+    """
+    from gym_drex.wrappers import LearnedRewardWrapper
+
+    env = gym.make(base_env_id, **env_kwargs)
+    try:
+        return LearnedRewardWrapper(env, reward_model)
+    except BaseException:
+        env.close()
+        raise
+
+
+def make_registered_env(*, base_env_id: str, reward_model: Any, **env_kwargs: Any) -> gym.Env:
+    """Entry point of the registered ``DREX-*`` ids; use ``gym.make`` rather than this.
+
+    Builds the base env without its own TimeLimit when the DREX spec carries the limit
+    (see the module docstring), then wraps it.
+
+    Example:
+        >>> from gym_drex.testing import make_linear_model
+        >>> import tempfile, pathlib
+        >>> path = make_linear_model(pathlib.Path(tempfile.mkdtemp()) / "m.onnx",
+        ...                          env_id="Pendulum-v1", obs_dim=3)
+        >>> env = make_registered_env(base_env_id="Pendulum-v1", reward_model=path)
+        >>> type(env).__name__
+        'LearnedRewardWrapper'
+    """
+    if _base_max_episode_steps(base_env_id) is not None:
+        env_kwargs.setdefault("max_episode_steps", -1)  # the outer make adds the limit
+    env_kwargs.setdefault("disable_env_checker", True)  # the outer make checks the result
+    return make_env(base_env_id, reward_model, **env_kwargs)
+
+
+def make_registered_vector_env(
+    *,
+    num_envs: int,
+    base_env_id: str,
+    reward_model: Any,
+    vectorization_mode: str = "sync",
+    vector_kwargs: dict[str, Any] | None = None,
+    **env_kwargs: Any,
+) -> gym.vector.VectorEnv:
+    """Vector entry point of the ``DREX-*`` ids: ``gym.make_vec(id, num_envs)``.
+
+    Builds ``gym.make_vec(base_env_id, num_envs, vectorization_mode, vector_kwargs)``
+    and wraps it in one :class:`~gym_drex.wrappers.LearnedRewardVectorWrapper`, so each
+    step makes one batched inference call.
+
+    Args:
+        num_envs: number of sub-envs.
+        base_env_id: the base Gymnasium id.
+        reward_model: a ``.onnx`` file, a model folder or a loaded RewardModel.
+        vectorization_mode: ``"sync"`` or ``"async"``.
+        vector_kwargs: for the vector env, e.g. ``{"autoreset_mode": ...}``.
+        **env_kwargs: for each sub-env (``max_episode_steps`` included).
+
+    Example:
+        >>> from gym_drex.testing import make_linear_model
+        >>> import tempfile, pathlib
+        >>> path = make_linear_model(pathlib.Path(tempfile.mkdtemp()) / "m.onnx",
+        ...                          env_id="Pendulum-v1", obs_dim=3)
+        >>> envs = make_registered_vector_env(num_envs=2, base_env_id="Pendulum-v1",
+        ...                                   reward_model=path)
+        >>> envs.num_envs
+        2
+    """
+    from gym_drex.wrappers import LearnedRewardVectorWrapper
+
+    if vectorization_mode not in ("sync", "async"):
+        raise ValueError(
+            f"`vectorization_mode` should be 'sync' or 'async'. Received {vectorization_mode!r}"
+        )
+    envs = gym.make_vec(
+        base_env_id,
+        num_envs=num_envs,
+        vectorization_mode=vectorization_mode,
+        vector_kwargs=vector_kwargs,
+        **env_kwargs,
+    )
+    try:
+        return LearnedRewardVectorWrapper(envs, reward_model)
+    except BaseException:
+        envs.close()
+        raise
+
+
+def _is_ours(spec: gym.envs.registration.EnvSpec) -> bool:
+    return spec.entry_point == _ENTRY_POINT
+
+
+def register_models(dirs: list[str | os.PathLike] | None = None) -> list[str]:
+    """Register a ``DREX-*`` id for every model in the store; return the ids.
+
+    Bundled models come first, then user models, so a user model installed with
+    ``--force`` under a bundled id wins. Calling this again (after an install, say)
+    re-registers quietly; an id that something other than gym-drex registered is left
+    alone with a warning.
+
+    Args:
+        dirs: model folders (each holding ``model.onnx`` and ``card.json``) to register
+            instead of the store's; mostly for tests.
+
+    Example:
+        >>> ids = register_models()
+        >>> all(i in gym.registry for i in ids)
+        True
+    """
+    import warnings
+
+    from gym_drex import store
+
+    if dirs is None:
+        entries = store.find_models()
+    else:
+        entries = []
+        for d in dirs:
+            entry = store._read_entry(Path(d), "user")
+            if entry is None:
+                raise FileNotFoundError(
+                    f"`dirs` should hold model folders with model.onnx and card.json. "
+                    f"Received {str(d)!r}"
+                )
+            entries.append(entry)
+
+    ids = []
+    for entry in entries:
+        old = gym.registry.get(entry.id)
+        if old is not None:
+            if not _is_ours(old):
+                warnings.warn(
+                    f"Model {str(entry.path)!r} asks for id {entry.id!r}, which another "
+                    f"package registered ({old.entry_point}); it is not registered",
+                    stacklevel=2,
+                )
+                continue
+            del gym.registry[entry.id]
+        gym.register(
+            id=entry.id,
+            entry_point=_ENTRY_POINT,
+            vector_entry_point=_VECTOR_ENTRY_POINT,
+            max_episode_steps=_base_max_episode_steps(entry.env_id),
+            kwargs={
+                "base_env_id": entry.env_id,
+                "reward_model": str(entry.path),
+                **entry.env_kwargs,
+            },
+        )
+        ids.append(entry.id)
+    return ids
