@@ -1,0 +1,897 @@
+"""Demonstrations: the ``demos.npz`` data type, with loading, validation and saving.
+
+A demos file is a plain NumPy ``.npz`` archive, read with ``allow_pickle=False``:
+
+============================  =====================  ==========================================
+key                           shape / type           meaning
+============================  =====================  ==========================================
+``obs``                       (sum T_i + E, d)       T_i + 1 observations per episode, the first
+                                                     included, *flattened* to ``d`` columns
+``acts``                      (sum T_i, *act_shape)  actions: float for Box, int64 for Discrete
+``lengths``                   (E,) int64             steps per episode (each >= 1)
+``env_id``                    0-d str                the Gymnasium id the demos come from
+``schema_version``            0-d int                1
+``rews``                      (sum T_i,) float       optional: true rewards, for reports only
+``terminations``              (sum T_i,) bool        optional: as Gymnasium reports them
+``truncations``               (sum T_i,) bool        optional: as Gymnasium reports them
+``env_kwargs``                0-d str (JSON object)  optional: kwargs for ``gym.make``
+``obs_space``, ``act_space``  0-d str (JSON)         optional: ``space_to_json(space)``
+``meta``                      0-d str (JSON object)  optional: how the demos were made
+============================  =====================  ==========================================
+
+Observations are always stored as a 2-D array. Dict, Tuple, Discrete and
+multi-dimensional Box observations are flattened with
+:func:`gymnasium.spaces.flatten` (in the space's own key order) and the original
+space is recorded in ``obs_space``, so a reader can check the layout against an env
+before using it. This is the same layout a reward model's ``obs`` input takes.
+
+Example:
+    >>> import numpy as np
+    >>> demos = Demonstrations(
+    ...     obs=np.zeros((7, 3)), acts=np.zeros((5, 1)), lengths=np.array([2, 3]),
+    ...     env_id="Pendulum-v1", rews=np.ones(5))
+    >>> demos
+    Demonstrations(env_id='Pendulum-v1', n_episodes=2, n_steps=5, obs_dim=3)
+    >>> demos.returns
+    array([2., 3.])
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+import os
+import warnings
+import zipfile
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from gym_drex._format import atomic_write, space_to_json, spaces_compatible
+
+__all__ = ["Demonstrations", "DemonstrationsError", "SCHEMA_VERSION", "flatten_batch"]
+
+#: Version of the demos.npz layout written by :meth:`Demonstrations.save`.
+SCHEMA_VERSION = 1
+
+_REQUIRED = ("obs", "acts", "lengths", "env_id", "schema_version")
+_ARRAYS_OPTIONAL = ("rews", "terminations", "truncations")
+_JSON_KEYS = ("env_kwargs", "obs_space", "act_space", "meta")
+_KNOWN = _REQUIRED + _ARRAYS_OPTIONAL + _JSON_KEYS
+
+# Names other libraries use for the same data (D4RL, Minari, imitation, RLDS), tried
+# before difflib, which cannot see that "observations" means "obs".
+_ALIASES = {
+    "observations": "obs",
+    "observation": "obs",
+    "states": "obs",
+    "actions": "acts",
+    "action": "acts",
+    "rewards": "rews",
+    "reward": "rews",
+    "rew": "rews",
+    "episode_lengths": "lengths",
+    "ep_lens": "lengths",
+    "lens": "lengths",
+    "terminals": "terminations",
+    "terminated": "terminations",
+    "dones": "terminations",
+    "timeouts": "truncations",
+    "truncated": "truncations",
+    "env": "env_id",
+    "env_name": "env_id",
+    "version": "schema_version",
+}
+
+
+class DemonstrationsError(ValueError):
+    """A demos file or :class:`Demonstrations` object is malformed or does not fit an env.
+
+    A subclass of :class:`ValueError`; the message names the file, the key, what was
+    expected and what was found.
+
+    Example:
+        >>> issubclass(DemonstrationsError, ValueError)
+        True
+    """
+
+
+def _suggest(name: str, candidates: Sequence[str]) -> str | None:
+    low = name.lower()
+    if low in _ALIASES and _ALIASES[low] in candidates:
+        return _ALIASES[low]
+    match = difflib.get_close_matches(low, list(candidates), n=1, cutoff=0.6)
+    return match[0] if match else None
+
+
+def _space_json_flatdim(desc: Mapping[str, Any]) -> int:
+    """Flattened size of a :func:`space_to_json` description."""
+    kind = desc.get("type")
+    if kind == "Box":
+        return int(np.prod(desc["shape"], dtype=np.int64))
+    if kind in ("Discrete", "MultiBinary"):
+        return int(desc["n"])
+    if kind == "MultiDiscrete":
+        return int(sum(desc["nvec"]))
+    if kind == "Dict":
+        return sum(_space_json_flatdim(s) for s in desc["spaces"].values())
+    if kind == "Tuple":
+        return sum(_space_json_flatdim(s) for s in desc["spaces"])
+    raise ValueError(f"unknown space type {kind!r}")
+
+
+def _is_numeric(a: np.ndarray) -> bool:
+    return a.dtype.kind in "biuf"
+
+
+def _as_array(name: str, value: Any, where: str) -> np.ndarray:
+    if isinstance(value, np.ndarray):
+        arr = value
+    else:
+        try:
+            arr = np.asarray(value)
+        except ValueError as e:  # ragged nested lists
+            raise DemonstrationsError(
+                f"`{name}` in {where} could not be turned into an array ({e}); "
+                f"concatenate the episodes into one rectangular array"
+            ) from None
+    if arr.dtype == object:
+        raise DemonstrationsError(
+            f"`{name}` in {where} is an object array; gym-drex stores only plain numeric "
+            f"arrays (no pickled data). Convert it with np.asarray(..., dtype=np.float32)"
+        )
+    return arr
+
+
+def _check_finite(name: str, arr: np.ndarray, where: str) -> None:
+    if arr.dtype.kind != "f":
+        return
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        flat = np.flatnonzero(bad.reshape(len(arr), -1).any(axis=1)) if arr.ndim else [0]
+        kinds = []
+        if np.isnan(arr).any():
+            kinds.append("NaN")
+        if np.isinf(arr).any():
+            kinds.append("inf")
+        raise DemonstrationsError(
+            f"`{name}` in {where} contains {' and '.join(kinds)} "
+            f"({int(bad.sum())} values, first in row {int(flat[0])}); "
+            f"expected finite values only"
+        )
+
+
+def _validate_fields(f: dict[str, Any], where: str) -> dict[str, Any]:
+    """Check one set of fields for internal consistency; return them normalised."""
+    out = dict(f)
+    # lengths first: every other shape is measured against it.
+    lengths = _as_array("lengths", f["lengths"], where)
+    if lengths.ndim != 1:
+        raise DemonstrationsError(
+            f"`lengths` in {where} should be 1-D (one entry per episode), "
+            f"but has shape {lengths.shape}"
+        )
+    if lengths.size == 0:
+        raise DemonstrationsError(f"{where} contains no episodes: `lengths` is empty")
+    if lengths.dtype.kind not in "iu":
+        if (
+            lengths.dtype.kind == "f"
+            and np.all(np.isfinite(lengths))
+            and np.all(lengths == np.round(lengths))
+        ):
+            pass  # whole numbers stored as float: accept, cast below
+        else:
+            raise DemonstrationsError(
+                f"`lengths` in {where} should be integers, but has dtype {lengths.dtype}"
+            )
+    lengths = lengths.astype(np.int64)
+    if (lengths < 1).any():
+        i = int(np.flatnonzero(lengths < 1)[0])
+        raise DemonstrationsError(
+            f"`lengths` in {where}: episode {i} has {int(lengths[i])} steps; "
+            f"every episode needs at least 1 step"
+        )
+    out["lengths"] = lengths
+    n_eps, n_steps = len(lengths), int(lengths.sum())
+    counts = f"{n_eps} episode{'s' if n_eps != 1 else ''}, {n_steps} steps"
+
+    obs = _as_array("obs", f["obs"], where)
+    if not _is_numeric(obs):
+        raise DemonstrationsError(
+            f"`obs` in {where} should be a numeric array, but has dtype {obs.dtype}"
+        )
+    if obs.ndim != 2:
+        raise DemonstrationsError(
+            f"`obs` in {where} should be 2-D (rows, obs_dim), but has shape {obs.shape}; "
+            f"flatten each observation with gymnasium.spaces.flatten and record the space "
+            f"in `obs_space`"
+        )
+    if obs.shape[0] != n_steps + n_eps:
+        raise DemonstrationsError(
+            f"`obs` in {where} has {obs.shape[0]} rows, but `lengths` ({counts}) needs "
+            f"{n_steps + n_eps}: T_i + 1 observations per episode, the first included"
+        )
+    if obs.shape[1] == 0:
+        raise DemonstrationsError(f"`obs` in {where} has 0 columns")
+    _check_finite("obs", obs, where)
+
+    acts = _as_array("acts", f["acts"], where)
+    if acts.ndim == 0 or acts.shape[0] != n_steps:
+        found = "a scalar" if acts.ndim == 0 else f"{acts.shape[0]} rows"
+        raise DemonstrationsError(
+            f"`acts` in {where} has {found}, but `lengths` ({counts}) needs {n_steps}: "
+            f"one action per step"
+        )
+    if acts.dtype.kind in "iub":
+        acts = acts.astype(np.int64, copy=False)
+    elif acts.dtype.kind != "f":
+        raise DemonstrationsError(
+            f"`acts` in {where} should be float (Box actions) or integer (Discrete "
+            f"actions), but has dtype {acts.dtype}"
+        )
+    _check_finite("acts", acts, where)
+    out["acts"] = acts
+
+    ends = np.cumsum(lengths) - 1  # index of each episode's last step
+    for key in _ARRAYS_OPTIONAL:
+        if f.get(key) is None:
+            continue
+        arr = _as_array(key, f[key], where)
+        if arr.shape != (n_steps,):
+            raise DemonstrationsError(
+                f"`{key}` in {where} has shape {arr.shape}, but `lengths` ({counts}) "
+                f"needs ({n_steps},): one value per step"
+            )
+        if key == "rews":
+            if not _is_numeric(arr):
+                raise DemonstrationsError(
+                    f"`rews` in {where} should be float, but has dtype {arr.dtype}"
+                )
+            _check_finite("rews", arr, where)
+            arr = arr.astype(np.float64, copy=False) if arr.dtype.kind != "f" else arr
+        else:
+            if arr.dtype != bool:
+                if _is_numeric(arr) and np.isin(arr, (0, 1)).all():
+                    arr = arr.astype(bool)
+                else:
+                    raise DemonstrationsError(
+                        f"`{key}` in {where} should be bool, but has dtype {arr.dtype}"
+                    )
+            mid = arr.copy()
+            mid[ends] = False
+            if mid.any():
+                step = int(np.flatnonzero(mid)[0])
+                ep = int(np.searchsorted(ends, step))
+                start = int(ends[ep] - lengths[ep] + 1)
+                raise DemonstrationsError(
+                    f"`{key}` in {where} is True at step {step - start} of episode {ep}, "
+                    f"which has {int(lengths[ep])} steps; only an episode's last step may "
+                    f"end it"
+                )
+        out[key] = arr
+
+    env_id = f["env_id"]
+    if not isinstance(env_id, str) or not env_id:
+        raise DemonstrationsError(
+            f"`env_id` in {where} should be a non-empty string (a Gymnasium id), but is {env_id!r}"
+        )
+    for key in _JSON_KEYS:
+        value = f.get(key)
+        if value is None:
+            continue
+        if not isinstance(value, dict):
+            raise DemonstrationsError(
+                f"`{key}` in {where} should be a dict, but is a {type(value).__name__}"
+            )
+        try:
+            json.dumps(value)
+        except (TypeError, ValueError) as e:
+            raise DemonstrationsError(
+                f"`{key}` in {where} should be JSON-serialisable ({e})"
+            ) from None
+    if f.get("obs_space") is not None:
+        try:
+            d = _space_json_flatdim(f["obs_space"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise DemonstrationsError(
+                f"`obs_space` in {where} is not a space description "
+                f"(gym_drex._format.space_to_json): {e}"
+            ) from None
+        if d != obs.shape[1]:
+            raise DemonstrationsError(
+                f"`obs` in {where} has {obs.shape[1]} columns, but its `obs_space` "
+                f"({f['obs_space']['type']}) flattens to {d}"
+            )
+    if f.get("act_space") is not None:
+        _check_acts_space(acts, f["act_space"], where, "its `act_space`")
+    return out
+
+
+def _check_acts_space(acts: np.ndarray, desc: Mapping[str, Any], where: str, what: str) -> None:
+    kind = desc.get("type")
+    if kind == "Box":
+        shape = tuple(desc["shape"])
+        if acts.shape[1:] != shape:
+            raise DemonstrationsError(
+                f"`acts` in {where} has per-step shape {acts.shape[1:]}, but {what} "
+                f"is a Box of shape {shape}"
+            )
+    elif kind == "Discrete":
+        if acts.ndim != 1 or acts.dtype.kind not in "iu":
+            raise DemonstrationsError(
+                f"`acts` in {where} has shape {acts.shape} and dtype {acts.dtype}, but "
+                f"{what} is Discrete({desc['n']}): expected a 1-D integer array"
+            )
+        start = int(desc.get("start", 0))
+        lo, hi = int(acts.min()), int(acts.max())
+        if lo < start or hi >= start + int(desc["n"]):
+            raise DemonstrationsError(
+                f"`acts` in {where} holds values in [{lo}, {hi}], but {what} is "
+                f"Discrete({desc['n']}) with values in [{start}, {start + int(desc['n']) - 1}]"
+            )
+    elif kind == "MultiDiscrete":
+        shape = (len(desc["nvec"]),)
+        if acts.shape[1:] != shape:
+            raise DemonstrationsError(
+                f"`acts` in {where} has per-step shape {acts.shape[1:]}, but {what} "
+                f"is MultiDiscrete of shape {shape}"
+            )
+
+
+def flatten_batch(space: spaces.Space, x: Any) -> np.ndarray:
+    """Flatten a batch of observations of ``space`` into a 2-D array.
+
+    Row ``t`` equals ``gymnasium.spaces.flatten(space, x_t)``. ``x`` is an array with a
+    leading batch axis, a dict of such arrays for a Dict space, a tuple of them for a
+    Tuple space, or a list of single observations.
+
+    Example:
+        >>> import numpy as np
+        >>> from gymnasium.spaces import Box, Dict, Discrete
+        >>> space = Dict({"pos": Box(-1, 1, (2,)), "goal": Discrete(3)})
+        >>> flatten_batch(space, {"pos": np.zeros((2, 2)), "goal": np.array([0, 2])})
+        array([[1., 0., 0., 0., 0.],
+               [0., 0., 1., 0., 0.]])
+
+    Raises:
+        DemonstrationsError: if the batch does not fit the space.
+    """
+    if isinstance(x, list):
+        if not x:
+            return np.zeros((0, spaces.flatdim(space)))
+        return np.stack([spaces.flatten(space, xi) for xi in x])
+    if isinstance(space, spaces.Box):
+        arr = np.asarray(x)
+        if arr.shape[1:] != space.shape:
+            raise DemonstrationsError(
+                f"observations have per-step shape {arr.shape[1:]}, but the observation "
+                f"space is a Box of shape {space.shape}"
+            )
+        return arr.reshape(len(arr), -1)
+    if isinstance(space, spaces.Discrete):
+        arr = np.asarray(x, dtype=np.int64).reshape(-1) - int(space.start)
+        out = np.zeros((len(arr), int(space.n)), dtype=space.dtype)
+        out[np.arange(len(arr)), arr] = 1
+        return out
+    if isinstance(space, spaces.Dict):
+        missing = set(space.spaces) - set(x)
+        if missing:
+            raise DemonstrationsError(
+                f"Dict observations lack the keys {sorted(missing)} of the observation space"
+            )
+        parts = [flatten_batch(s, x[k]) for k, s in space.spaces.items()]
+        return np.concatenate(parts, axis=1)
+    if isinstance(space, spaces.Tuple):
+        parts = [flatten_batch(s, xi) for s, xi in zip(space.spaces, x, strict=True)]
+        return np.concatenate(parts, axis=1)
+    if isinstance(space, spaces.MultiBinary):
+        arr = np.asarray(x)
+        return arr.reshape(len(arr), -1)
+    # MultiDiscrete and the rest: one step at a time, exactly as gymnasium does it.
+    arr = np.asarray(x)
+    return np.stack([spaces.flatten(space, xi) for xi in arr])
+
+
+def _read_npz(path: Path) -> dict[str, Any]:
+    """Read every key of a demos file; never unpickle."""
+    where = path.name
+    if not path.exists():
+        raise FileNotFoundError(f"demos file {str(path)!r} does not exist")
+    if path.is_dir():
+        raise DemonstrationsError(f"demos file {str(path)!r} is a folder, not an .npz file")
+    if not zipfile.is_zipfile(path):
+        raise DemonstrationsError(
+            f"{where} is not an .npz archive (np.savez / Demonstrations.save writes one)"
+        )
+    raw: dict[str, Any] = {}
+    try:
+        npz = np.load(path, allow_pickle=False)
+    except (ValueError, OSError) as e:
+        raise DemonstrationsError(f"{where} could not be read as an .npz archive: {e}") from None
+    with npz:
+        keys = list(npz.files)
+        for key in keys:
+            try:
+                raw[key] = npz[key]
+            except ValueError as e:
+                if "allow_pickle" in str(e) or "Object arrays" in str(e):
+                    raise DemonstrationsError(
+                        f"`{key}` in {where} is an object array (pickled data); gym-drex "
+                        f"never unpickles. Store plain numeric arrays, and strings as 0-d "
+                        f"str arrays"
+                    ) from None
+                raise DemonstrationsError(f"`{key}` in {where} could not be read: {e}") from None
+    return raw
+
+
+def _parse_raw(raw: dict[str, Any], where: str) -> dict[str, Any]:
+    """Check key names, schema_version and the 0-d string keys of a loaded file."""
+    unknown = [k for k in raw if k not in _KNOWN]
+    missing = [k for k in _REQUIRED if k not in raw]
+    if unknown or missing:
+        parts = []
+        for k in unknown:
+            s = _suggest(k, _KNOWN)
+            hint = f"; did you mean `{s}`?" if s else ""
+            parts.append(f"unknown key `{k}`{hint}")
+        for k in missing:
+            if not any(_suggest(u, _KNOWN) == k for u in unknown):
+                parts.append(f"missing required key `{k}`")
+        raise DemonstrationsError(
+            f"{where}: " + "; ".join(parts) + f". Expected keys: required "
+            f"{', '.join(_REQUIRED)}; optional {', '.join(_ARRAYS_OPTIONAL + _JSON_KEYS)}. "
+            f"Found: {', '.join(sorted(raw))}"
+        )
+
+    version = raw["schema_version"]
+    if version.ndim != 0 or version.dtype.kind not in "iu":
+        raise DemonstrationsError(
+            f"`schema_version` in {where} should be a 0-d integer ({SCHEMA_VERSION}), but "
+            f"has dtype {version.dtype} and shape {version.shape}"
+        )
+    if int(version) != SCHEMA_VERSION:
+        newer = " (written by a newer gym-drex; upgrade it)" if int(version) > 1 else ""
+        raise DemonstrationsError(
+            f"`schema_version` in {where} is {int(version)}, but this gym-drex reads "
+            f"version {SCHEMA_VERSION}{newer}"
+        )
+
+    def text(key: str) -> str:
+        a = raw[key]
+        if a.ndim != 0 or a.dtype.kind not in "US":
+            raise DemonstrationsError(
+                f"`{key}` in {where} should be a 0-d string array, but has dtype "
+                f"{a.dtype} and shape {a.shape}"
+            )
+        return a.item().decode() if a.dtype.kind == "S" else str(a.item())
+
+    fields: dict[str, Any] = {k: raw[k] for k in ("obs", "acts", "lengths")}
+    fields.update({k: raw[k] for k in _ARRAYS_OPTIONAL if k in raw})
+    fields["env_id"] = text("env_id")
+    for key in _JSON_KEYS:
+        if key in raw:
+            try:
+                fields[key] = json.loads(text(key))
+            except json.JSONDecodeError as e:
+                raise DemonstrationsError(f"`{key}` in {where} is not valid JSON: {e}") from None
+    return fields
+
+
+@dataclass(frozen=True, eq=False, repr=False)
+class Demonstrations:
+    """Episodes of observations and actions, as stored in a ``demos.npz`` file.
+
+    Episodes are concatenated: episode ``i`` has ``lengths[i]`` steps, so
+    ``lengths[i] + 1`` rows of ``obs`` (its first observation included) and
+    ``lengths[i]`` rows of ``acts``. The true rewards, when present, are for reports
+    only; nothing in gym-drex learns from them.
+
+    Construction validates the fields against each other (see :meth:`validate`).
+    Integer actions become int64 and 0/1 flags become bool.
+
+    Attributes:
+        obs: ``(sum T_i + E, obs_dim)`` flattened observations.
+        acts: ``(sum T_i, *act_shape)`` actions, float for Box and int64 for Discrete.
+        lengths: ``(E,)`` int64 steps per episode.
+        env_id: the Gymnasium id the demos come from.
+        rews: ``(sum T_i,)`` true rewards, or None.
+        terminations: ``(sum T_i,)`` bool, or None.
+        truncations: ``(sum T_i,)`` bool, or None.
+        env_kwargs: keyword arguments for ``gym.make(env_id, **env_kwargs)``.
+        obs_space: ``space_to_json(env.observation_space)``, or None.
+        act_space: ``space_to_json(env.action_space)``, or None.
+        meta: how the demos were made (demonstrator, seeds, ...); free-form JSON.
+
+    Example:
+        >>> import numpy as np
+        >>> demos = Demonstrations.from_episodes("CartPole-v1", [
+        ...     {"obs": np.zeros((3, 4)), "acts": [0, 1], "rews": [1.0, 1.0]},
+        ...     {"obs": np.ones((2, 4)), "acts": [1], "rews": [1.0]},
+        ... ])
+        >>> demos.n_episodes, demos.n_steps, demos.obs_dim
+        (2, 3, 4)
+        >>> obs, acts = demos.episode(1)
+        >>> obs.shape, acts
+        ((2, 4), array([1]))
+        >>> s, a = demos.transitions()
+        >>> s.shape, a.shape
+        ((3, 4), (3,))
+
+    Raises:
+        DemonstrationsError: if the fields are inconsistent.
+    """
+
+    obs: np.ndarray
+    acts: np.ndarray
+    lengths: np.ndarray
+    env_id: str
+    rews: np.ndarray | None = None
+    terminations: np.ndarray | None = None
+    truncations: np.ndarray | None = None
+    env_kwargs: dict = field(default_factory=dict)
+    obs_space: dict | None = None
+    act_space: dict | None = None
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        fields = _validate_fields(self._fields(), "<memory>")
+        for key, value in fields.items():
+            object.__setattr__(self, key, value)
+
+    def _fields(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+    def __repr__(self) -> str:
+        return (
+            f"Demonstrations(env_id={self.env_id!r}, n_episodes={self.n_episodes}, "
+            f"n_steps={self.n_steps}, obs_dim={self.obs_dim})"
+        )
+
+    # -- sizes -------------------------------------------------------------------
+    @property
+    def n_episodes(self) -> int:
+        """Number of episodes ``E``.
+
+        Example:
+            >>> import numpy as np
+            >>> Demonstrations(np.zeros((3, 1)), np.zeros((2, 1)), [2], "Pendulum-v1").n_episodes
+            1
+        """
+        return len(self.lengths)
+
+    @property
+    def n_steps(self) -> int:
+        """Total number of steps (actions) ``sum T_i``.
+
+        Example:
+            >>> import numpy as np
+            >>> Demonstrations(np.zeros((3, 1)), np.zeros((2, 1)), [2], "Pendulum-v1").n_steps
+            2
+        """
+        return int(self.lengths.sum())
+
+    @property
+    def obs_dim(self) -> int:
+        """Number of columns of the flattened observations.
+
+        Example:
+            >>> import numpy as np
+            >>> Demonstrations(np.zeros((3, 5)), np.zeros((2, 1)), [2], "Pendulum-v1").obs_dim
+            5
+        """
+        return int(self.obs.shape[1])
+
+    @property
+    def returns(self) -> np.ndarray | None:
+        """Per-episode true return (sum of ``rews``), or None when ``rews`` is absent.
+
+        Example:
+            >>> import numpy as np
+            >>> Demonstrations(np.zeros((5, 1)), np.zeros((3, 1)), [1, 2], "Pendulum-v1",
+            ...                rews=np.array([1.0, 2.0, 3.0])).returns
+            array([1., 5.])
+        """
+        if self.rews is None:
+            return None
+        starts = np.concatenate([[0], np.cumsum(self.lengths)[:-1]])
+        return np.add.reduceat(self.rews.astype(np.float64), starts)
+
+    # -- access ------------------------------------------------------------------
+    def episode(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Observations ``(T_i + 1, obs_dim)`` and actions ``(T_i, ...)`` of episode ``i``.
+
+        Returns views into :attr:`obs` and :attr:`acts`. Negative ``i`` counts from the end.
+
+        Example:
+            >>> import numpy as np
+            >>> d = Demonstrations(np.arange(5.0)[:, None], np.zeros((3, 1)), [1, 2],
+            ...                    "Pendulum-v1")
+            >>> d.episode(1)[0].ravel()
+            array([2., 3., 4.])
+
+        Raises:
+            IndexError: if there is no episode ``i``.
+        """
+        n = self.n_episodes
+        if not -n <= i < n:
+            raise IndexError(f"`i` should be in [{-n}, {n - 1}]. Received {i}")
+        i %= n
+        a0 = int(self.lengths[:i].sum())
+        t = int(self.lengths[i])
+        o0 = a0 + i
+        return self.obs[o0 : o0 + t + 1], self.acts[a0 : a0 + t]
+
+    def episodes(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """Iterate over ``(obs_i, acts_i)`` for every episode, in order.
+
+        Example:
+            >>> import numpy as np
+            >>> d = Demonstrations(np.zeros((5, 1)), np.zeros((3, 1)), [1, 2], "Pendulum-v1")
+            >>> [len(a) for _, a in d.episodes()]
+            [1, 2]
+        """
+        for i in range(self.n_episodes):
+            yield self.episode(i)
+
+    def transitions(self) -> tuple[np.ndarray, np.ndarray]:
+        """The ``(s_t, a_t)`` pairs of every step, for behaviour cloning.
+
+        Returns ``obs_t`` of shape ``(sum T_i, obs_dim)`` (every observation but each
+        episode's last) and ``acts`` of shape ``(sum T_i, ...)``.
+
+        Example:
+            >>> import numpy as np
+            >>> d = Demonstrations(np.arange(5.0)[:, None], np.zeros((3, 1)), [1, 2],
+            ...                    "Pendulum-v1")
+            >>> d.transitions()[0].ravel()
+            array([0., 2., 3.])
+        """
+        last = np.cumsum(self.lengths + 1) - 1
+        keep = np.ones(len(self.obs), dtype=bool)
+        keep[last] = False
+        return self.obs[keep], self.acts
+
+    def with_obs_dtype(self, dtype: Any) -> Demonstrations:
+        """A copy with observations cast to ``dtype`` (e.g. float32 for smaller files).
+
+        Example:
+            >>> import numpy as np
+            >>> d = Demonstrations(np.zeros((3, 2)), np.zeros((2, 1)), [2], "Pendulum-v1")
+            >>> d.with_obs_dtype(np.float32).obs.dtype
+            dtype('float32')
+        """
+        fields = self._fields()
+        fields["obs"] = self.obs.astype(dtype)
+        return type(self)(**fields)
+
+    # -- validation ----------------------------------------------------------------
+    def validate(
+        self, env: Any = None, *, min_length: int | None = None, source: str = "<memory>"
+    ) -> None:
+        """Check the demos against themselves, an env's spaces and a minimum length.
+
+        Args:
+            env: a :class:`gymnasium.Env` (or a Gymnasium id, made with
+                :attr:`env_kwargs` and closed again) whose observation and action
+                spaces the demos must fit; None to skip.
+            min_length: the shortest episode allowed, e.g. the snippet length of a fit.
+            source: the name used in error messages (a file name).
+
+        Example:
+            >>> import numpy as np
+            >>> d = Demonstrations(np.zeros((3, 3)), np.zeros((2, 1)), [2], "Pendulum-v1")
+            >>> d.validate("Pendulum-v1")
+            >>> d.validate(min_length=5, source="demos.npz")
+            Traceback (most recent call last):
+            ...
+            gym_drex.demos.DemonstrationsError: episode 0 in demos.npz has 2 steps, but ...
+
+        Raises:
+            DemonstrationsError: on the first inconsistency found.
+        """
+        _validate_fields(self._fields(), source)
+        if min_length is not None:
+            if min_length < 1:
+                raise ValueError(f"`min_length` should be at least 1. Received {min_length}")
+            short = np.flatnonzero(self.lengths < min_length)
+            if short.size:
+                i = int(short[0])
+                raise DemonstrationsError(
+                    f"episode {i} in {source} has {int(self.lengths[i])} steps, but "
+                    f"`min_length` is {min_length} (the snippet length); "
+                    f"{short.size} of {self.n_episodes} episodes are too short"
+                )
+        if env is None:
+            return
+        if isinstance(env, str):
+            import gymnasium as gym
+
+            made = gym.make(env, **self.env_kwargs)
+            try:
+                self._check_env(made, source)
+            finally:
+                made.close()
+        else:
+            self._check_env(env, source)
+
+    def _check_env(self, env: Any, source: str) -> None:
+        name = env.spec.id if getattr(env, "spec", None) is not None else type(env).__name__
+        if getattr(env, "spec", None) is not None and env.spec.id != self.env_id.split(":")[-1]:
+            warnings.warn(
+                f"`env_id` in {source} is {self.env_id!r}, but the env checked against is {name!r}",
+                stacklevel=3,
+            )
+        obs_space, act_space = env.observation_space, env.action_space
+        d = spaces.flatdim(obs_space)
+        if d != self.obs_dim:
+            raise DemonstrationsError(
+                f"`obs` in {source} has {self.obs_dim} columns, but {name} observations "
+                f"have {d}" + (" once flattened" if not _is_flat_box(obs_space) else "")
+            )
+        if self.obs_space is not None:
+            theirs = space_to_json(obs_space)
+            if not spaces_compatible(self.obs_space, theirs):
+                raise DemonstrationsError(
+                    f"`obs_space` in {source} is {self.obs_space}, but {name}'s observation "
+                    f"space is {theirs}"
+                )
+        _check_acts_space(self.acts, space_to_json(act_space), source, f"{name}'s action space")
+
+    # -- files ---------------------------------------------------------------------
+    @classmethod
+    def load(
+        cls, path: str | os.PathLike, *, env: Any = None, min_length: int | None = None
+    ) -> Demonstrations:
+        """Load and validate a ``demos.npz`` file (never unpickling anything).
+
+        Args:
+            path: the file.
+            env: an env (or id) to check the spaces against, as in :meth:`validate`.
+            min_length: the shortest episode allowed (the snippet length of a fit).
+
+        Example:
+            >>> import tempfile, pathlib, numpy as np
+            >>> p = pathlib.Path(tempfile.mkdtemp()) / "demos.npz"
+            >>> Demonstrations(np.zeros((3, 3)), np.zeros((2, 1)), [2], "Pendulum-v1").save(p)
+            >>> Demonstrations.load(p, env="Pendulum-v1")
+            Demonstrations(env_id='Pendulum-v1', n_episodes=1, n_steps=2, obs_dim=3)
+
+        Raises:
+            FileNotFoundError: if ``path`` does not exist.
+            DemonstrationsError: if a key is missing, misspelt (the nearest name is
+                suggested), of the wrong shape, dtype or schema version, contains NaN
+                or inf or pickled data, or does not fit ``env``.
+        """
+        path = Path(path)
+        where = path.name
+        fields = _validate_fields(_parse_raw(_read_npz(path), where), where)
+        demos = cls(**fields)
+        demos.validate(env, min_length=min_length, source=where)
+        return demos
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the demos to ``path`` (``np.savez_compressed``, atomically).
+
+        The file is written under a temporary name and renamed, so an interrupted
+        save never leaves a half-written file. ``path`` is used as given (no ``.npz``
+        is appended).
+
+        Example:
+            >>> import tempfile, pathlib, numpy as np
+            >>> p = pathlib.Path(tempfile.mkdtemp()) / "demos.npz"
+            >>> Demonstrations(np.zeros((3, 3)), np.zeros((2, 1)), [2], "Pendulum-v1").save(p)
+            >>> sorted(np.load(p).files)
+            ['acts', 'env_id', 'env_kwargs', 'lengths', 'meta', 'obs', 'schema_version']
+        """
+        arrays: dict[str, np.ndarray] = {
+            "obs": self.obs,
+            "acts": self.acts,
+            "lengths": self.lengths,
+            "env_id": np.array(self.env_id),
+            "schema_version": np.array(SCHEMA_VERSION, dtype=np.int64),
+        }
+        for key in _ARRAYS_OPTIONAL:
+            if getattr(self, key) is not None:
+                arrays[key] = getattr(self, key)
+        for key in _JSON_KEYS:
+            if getattr(self, key) is not None:
+                arrays[key] = np.array(json.dumps(getattr(self, key), sort_keys=True))
+        with atomic_write(path, "wb") as f:
+            np.savez_compressed(f, **arrays)
+
+    @classmethod
+    def from_episodes(
+        cls, env_id: str, episodes: Sequence[Mapping[str, Any]], **kw: Any
+    ) -> Demonstrations:
+        """Build demos from a list of per-episode dicts.
+
+        Each episode dict has ``obs`` (``T + 1`` observations: an array, a list, or for
+        Dict spaces a dict of arrays) and ``acts`` (``T`` actions), and optionally
+        ``rews``, ``terminations`` and ``truncations`` (``T`` values each).
+
+        Args:
+            env_id: the Gymnasium id.
+            episodes: the episodes, in order.
+            **kw: the other fields of :class:`Demonstrations`. ``obs_space`` may be a
+                :class:`gymnasium.spaces.Space`: observations are then flattened with
+                it and its description is stored. ``act_space`` likewise.
+
+        Example:
+            >>> import numpy as np
+            >>> from gymnasium.spaces import Box, Dict
+            >>> space = Dict({"a": Box(0, 1, (2,)), "b": Box(0, 1, (1,))})
+            >>> ep = {"obs": {"a": np.zeros((3, 2)), "b": np.ones((3, 1))}, "acts": [0, 1]}
+            >>> d = Demonstrations.from_episodes("Custom-v0", [ep], obs_space=space)
+            >>> d.obs[0], d.obs_space["type"]
+            (array([0., 0., 1.]), 'Dict')
+
+        Raises:
+            DemonstrationsError: if an episode is inconsistent.
+        """
+        if not episodes:
+            raise DemonstrationsError("`episodes` is empty; expected at least one episode")
+        space = kw.get("obs_space")
+        if isinstance(space, spaces.Space):
+            kw["obs_space"] = space_to_json(space)
+        if isinstance(kw.get("act_space"), spaces.Space):
+            kw["act_space"] = space_to_json(kw["act_space"])
+        obs, acts, lengths = [], [], []
+        opt: dict[str, list[np.ndarray]] = {k: [] for k in _ARRAYS_OPTIONAL}
+        for i, ep in enumerate(episodes):
+            where = f"episode {i}"
+            missing = [k for k in ("obs", "acts") if k not in ep]
+            unknown = [k for k in ep if k not in ("obs", "acts", *_ARRAYS_OPTIONAL)]
+            if missing or unknown:
+                hints = [
+                    f"`{k}`"
+                    + (
+                        f" (did you mean `{s}`?)"
+                        if (s := _suggest(k, ("obs", "acts", *_ARRAYS_OPTIONAL)))
+                        else ""
+                    )
+                    for k in unknown
+                ]
+                raise DemonstrationsError(
+                    f"{where}: missing {missing or 'nothing'}, unknown keys "
+                    f"{', '.join(hints) or 'none'}"
+                )
+            if isinstance(space, spaces.Space) and not _is_flat_box(space):
+                o = flatten_batch(space, ep["obs"])
+            else:
+                o = _as_array("obs", ep["obs"], where)
+            a = _as_array("acts", ep["acts"], where)
+            if o.ndim == 1:  # a scalar observation per step
+                o = o[:, None]
+            if len(o) != len(a) + 1:
+                raise DemonstrationsError(
+                    f"`obs` of {where} has {len(o)} rows, but its {len(a)} actions need "
+                    f"{len(a) + 1}: the first observation included"
+                )
+            obs.append(o)
+            acts.append(a)
+            lengths.append(len(a))
+            for k in _ARRAYS_OPTIONAL:
+                present = ep.get(k) is not None
+                if present != (episodes[0].get(k) is not None):
+                    raise DemonstrationsError(
+                        f"`{k}` is given for some episodes but not for {where}"
+                    )
+                if present:
+                    opt[k].append(np.asarray(ep[k]).reshape(-1))
+        fields = {k: np.concatenate(v) for k, v in opt.items() if v}
+        fields.update(kw)
+        return cls(
+            obs=np.concatenate(obs),
+            acts=np.concatenate(acts),
+            lengths=np.asarray(lengths, dtype=np.int64),
+            env_id=env_id,
+            **fields,
+        )
+
+
+def _is_flat_box(space: spaces.Space) -> bool:
+    return isinstance(space, spaces.Box) and len(space.shape) == 1
