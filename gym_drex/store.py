@@ -13,6 +13,7 @@ Finding and listing models reads ``card.json`` only; it never starts onnxruntime
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import warnings
@@ -28,6 +29,7 @@ __all__ = [
     "bundled_models_dir",
     "user_models_dir",
     "find_models",
+    "sha256_file",
 ]
 
 _PACKAGE_DIR = Path(__file__).resolve().parent
@@ -164,3 +166,20 @@ def find_models(source: str | None = None) -> list[ModelEntry]:
             if entry is not None:
                 found.append(entry)
     return found
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    """Hex sha256 of a file, as ``card.json`` records it for ``model.onnx``.
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> p = pathlib.Path(tempfile.mkdtemp()) / "x"
+        >>> _ = p.write_bytes(b"")
+        >>> sha256_file(p)[:8]
+        'e3b0c442'
+    """
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

@@ -1,0 +1,570 @@
+"""Load an ONNX reward model and compute batched rewards with onnxruntime.
+
+A model is a ``.onnx`` file, or a folder holding ``model.onnx`` and ``card.json``; the
+ONNX graph and its ``metadata_props`` follow :mod:`gym_drex._format`. Nothing here
+imports torch.
+
+Non-finite rewards: a model whose output is NaN or infinite for an all-zero input is
+refused at load time, and any NaN or infinite reward computed later raises a
+``ValueError`` that names the model and the offending rows. A silent replacement
+would hide a broken model from the RL run it ruins, so there is no fallback value.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import onnxruntime as ort
+from gymnasium import spaces
+
+from gym_drex._format import (
+    CARD_FILENAME,
+    FORMAT_VERSION,
+    META_KEYS,
+    MODEL_FILENAME,
+    flat_dim,
+    space_to_json,
+    spaces_compatible,
+)
+
+__all__ = ["RewardModel", "session_options"]
+
+_PREFIX = "gym_drex."
+
+
+def session_options() -> ort.SessionOptions:
+    """onnxruntime options tuned for small, frequent calls from one thread.
+
+    One intra-op and one inter-op thread, sequential execution and no spinning: a
+    reward net is tiny, so a thread pool only adds wake-up latency, and spinning
+    threads would steal CPU from the simulator (and from the other workers of a
+    SubprocVecEnv).
+
+    Example:
+        >>> session_options().intra_op_num_threads
+        1
+    """
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 1
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    so.add_session_config_entry("session.inter_op.allow_spinning", "0")
+    so.log_severity_level = 3
+    return so
+
+
+def _shape_str(shape: Any) -> str:
+    return "[" + ", ".join(str(d) for d in shape) + "]"
+
+
+def _static_dim(dim: Any) -> int | None:
+    return dim if isinstance(dim, int) and dim > 0 else None
+
+
+class RewardModel:
+    """A learned reward R(s'[, a]) backed by an onnxruntime session.
+
+    Build one with :meth:`load`. Calling it takes a batch of flattened next
+    observations (and actions, when :attr:`uses_action`) and returns one float32
+    reward per row. :meth:`reward_one` is the fast path for a single transition; it
+    reuses preallocated input buffers, so one model should not be called from several
+    threads at once.
+
+    Attributes:
+        path: the file or folder it was loaded from.
+        onnx_path: the ``.onnx`` file.
+        card: the folder's ``card.json`` as a dict, or None for a bare ``.onnx``.
+        metadata: the raw gym-drex ``metadata_props`` (empty when there were none).
+        id: the ``DREX-*`` id, or None.
+        env_id: the base env id, or None.
+        env_kwargs: kwargs for the base env.
+        obs_dim: size of the flattened observation.
+        act_dim: size of the flattened action (0 when actions are unused).
+        uses_action: whether the model takes an ``act`` input.
+        obs_space: :func:`~gym_drex._format.space_to_json` of the observation space
+            the model was fit on, or None when unknown.
+        act_space: the same for the action space, or None.
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> from gym_drex.testing import make_linear_model
+        >>> path = make_linear_model(pathlib.Path(tempfile.mkdtemp()) / "m.onnx", obs_dim=3)
+        >>> model = RewardModel.load(path)
+        >>> model.obs_dim, model.uses_action, model.env_id
+        (3, False, 'HalfCheetah-v5')
+        >>> model(np.zeros((5, 3))).shape
+        (5,)
+    """
+
+    def __init__(
+        self,
+        session: ort.InferenceSession,
+        *,
+        path: Path,
+        onnx_path: Path,
+        metadata: dict[str, str],
+        card: dict[str, Any] | None,
+        obs_name: str,
+        act_name: str | None,
+        out_name: str,
+        obs_dim: int,
+        act_dim: int,
+        obs_space: dict[str, Any] | None,
+        act_space: dict[str, Any] | None,
+        model_id: str | None,
+        env_id: str | None,
+        env_kwargs: dict[str, Any],
+    ) -> None:
+        self._session = session
+        # The C++ session behind InferenceSession.run skips per-call Python-side
+        # validation (about 1 us of a ~5 us call); fall back if a future onnxruntime
+        # renames it.
+        inner = getattr(session, "_sess", None)
+        self._run = inner.run if inner is not None and hasattr(inner, "run") else None
+        self.path = path
+        self.onnx_path = onnx_path
+        self.metadata = metadata
+        self.card = card
+        self.id = model_id
+        self.env_id = env_id
+        self.env_kwargs = env_kwargs
+        self.obs_dim = obs_dim
+        self.act_dim = act_dim
+        self.uses_action = act_name is not None
+        self.obs_space = obs_space
+        self.act_space = act_space
+        self._obs_name, self._act_name, self._outputs = obs_name, act_name, [out_name]
+        self._obs1 = np.zeros((1, obs_dim), np.float32)
+        self._act1 = np.zeros((1, max(act_dim, 1)), np.float32)
+        self._feed1 = {obs_name: self._obs1}
+        if act_name is not None:
+            self._feed1[act_name] = self._act1
+
+    # ----------------------------------------------------------------- loading
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> RewardModel:
+        """Load a ``.onnx`` file or a model folder (``model.onnx`` + ``card.json``).
+
+        Args:
+            path: the file or folder.
+
+        Returns:
+            The model, with a session built by :func:`session_options`.
+
+        Example:
+            >>> import tempfile, pathlib
+            >>> from gym_drex.testing import write_model_folder
+            >>> folder = write_model_folder(pathlib.Path(tempfile.mkdtemp()) / "cheetah")
+            >>> model = RewardModel.load(folder)
+            >>> model.id, model.card["metrics"]["pearson"]
+            ('DREX-HalfCheetah-v0', 0.8)
+
+        Raises:
+            FileNotFoundError: if ``path`` or the folder's ``model.onnx`` is missing.
+            ValueError: if the file is not ONNX, its metadata has an unknown format
+                version or contradicts the graph, the graph does not look like a
+                reward model, ``card.json`` is unreadable or its sha256 does not
+                match, or the model returns NaN/inf for an all-zero input.
+        """
+        path = Path(path).expanduser()
+        if not path.exists():
+            raise FileNotFoundError(
+                f"`path` should be a .onnx file or a model folder. {str(path)!r} does not exist"
+            )
+        card = None
+        if path.is_dir():
+            onnx_path = path / MODEL_FILENAME
+            if not onnx_path.is_file():
+                found = sorted(p.name for p in path.iterdir())
+                raise FileNotFoundError(
+                    f"Model folder {str(path)!r} should hold {MODEL_FILENAME}. Found {found}"
+                )
+            card = _read_card(path / CARD_FILENAME, onnx_path)
+        else:
+            onnx_path = path
+        try:
+            session = ort.InferenceSession(
+                str(onnx_path), session_options(), providers=["CPUExecutionProvider"]
+            )
+        except Exception as e:  # onnxruntime raises its own exception types
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise ValueError(
+                f"`path` should be an ONNX model. onnxruntime cannot load "
+                f"{str(onnx_path)!r}: {first}"
+            ) from e
+        raw = session.get_modelmeta().custom_metadata_map
+        metadata = {k: v for k, v in raw.items() if k.startswith(_PREFIX)}
+        kwargs = _describe(session, metadata, onnx_path)
+        if card is not None:  # the card is what registration used; it wins
+            kwargs["model_id"] = card.get("id", kwargs["model_id"])
+            kwargs["env_id"] = card.get("env_id", kwargs["env_id"])
+            if isinstance(card.get("env_kwargs"), dict):
+                kwargs["env_kwargs"] = card["env_kwargs"]
+        model = cls(session, path=path, onnx_path=onnx_path, metadata=metadata, card=card, **kwargs)
+        model._probe()
+        return model
+
+    def _probe(self) -> None:
+        act = self._act1 if self.uses_action else None
+        out = self(np.zeros((1, self.obs_dim), np.float32), act)
+        if out.shape != (1,):  # pragma: no cover - __call__ already checks
+            raise ValueError(f"`reward` output should have shape (1,). Received {out.shape}")
+
+    # ------------------------------------------------------------------ calls
+    def __call__(self, obs: Any, act: Any = None) -> np.ndarray:
+        """Rewards for a batch of flattened next observations (and actions).
+
+        Args:
+            obs: array-like of shape ``(N, obs_dim)``, any real dtype.
+            act: array-like of shape ``(N, act_dim)``; required when
+                :attr:`uses_action`, ignored otherwise.
+
+        Returns:
+            float32 array of shape ``(N,)``.
+
+        Example:
+            >>> import tempfile, pathlib
+            >>> from gym_drex.testing import make_linear_model
+            >>> p = make_linear_model(pathlib.Path(tempfile.mkdtemp()) / "m.onnx", obs_dim=2,
+            ...                       act_dim=1, weights=np.array([1.0, 1.0, 10.0]), tanh=False)
+            >>> RewardModel.load(p)([[1, 2], [3, 4]], [[0.5], [0.0]])
+            array([8., 7.], dtype=float32)
+
+        Raises:
+            ValueError: for a wrong shape, a missing ``act``, or a NaN/inf reward.
+        """
+        obs = np.asarray(obs)
+        if obs.ndim != 2 or obs.shape[1] != self.obs_dim:
+            hint = " (use reward_one for a single observation)" if obs.ndim == 1 else ""
+            raise ValueError(
+                f"`obs` should have shape (N, {self.obs_dim}). Received {obs.shape}{hint}"
+            )
+        feed = {self._obs_name: np.ascontiguousarray(obs, dtype=np.float32)}
+        if self._act_name is not None:
+            if act is None:
+                raise ValueError(
+                    f"`act` should be given: reward model {str(self.path)!r} uses actions "
+                    f"(act_dim {self.act_dim}). Received None"
+                )
+            act = np.asarray(act)
+            if act.ndim != 2 or act.shape != (obs.shape[0], self.act_dim):
+                raise ValueError(
+                    f"`act` should have shape ({obs.shape[0]}, {self.act_dim}) to match `obs`. "
+                    f"Received {act.shape}"
+                )
+            feed[self._act_name] = np.ascontiguousarray(act, dtype=np.float32)
+        out = self._infer(feed)
+        out = out.reshape(-1)
+        if out.shape[0] != obs.shape[0]:
+            raise ValueError(
+                f"Reward model {str(self.path)!r} should return one reward per row: "
+                f"{obs.shape[0]} rows in, {out.shape[0]} values out"
+            )
+        if not np.isfinite(out).all():
+            self._raise_nonfinite(np.flatnonzero(~np.isfinite(out)), out)
+        return out.astype(np.float32, copy=False)
+
+    def reward_one(self, obs: Any, act: Any = None) -> float:
+        """Reward of one transition: the fast path the single-env wrapper uses.
+
+        Copies into preallocated float32 buffers, so no array is allocated per call.
+
+        Args:
+            obs: the flattened next observation, shape ``(obs_dim,)``.
+            act: the flattened action, shape ``(act_dim,)``, when :attr:`uses_action`.
+
+        Returns:
+            The reward as a Python float.
+
+        Example:
+            >>> import tempfile, pathlib
+            >>> from gym_drex.testing import make_linear_model
+            >>> p = make_linear_model(pathlib.Path(tempfile.mkdtemp()) / "m.onnx", obs_dim=2,
+            ...                       weights=np.array([1.0, 2.0]), tanh=False)
+            >>> RewardModel.load(p).reward_one(np.array([1.0, 1.0]))
+            3.0
+
+        Raises:
+            ValueError: for a wrong shape, a missing ``act``, or a NaN/inf reward.
+        """
+        try:
+            self._obs1[0] = obs
+        except (ValueError, TypeError):
+            raise ValueError(
+                f"`obs` should have shape ({self.obs_dim},). Received {np.shape(obs)}"
+            ) from None
+        if self._act_name is not None:
+            if act is None:
+                raise ValueError(
+                    f"`act` should be given: reward model {str(self.path)!r} uses actions "
+                    f"(act_dim {self.act_dim}). Received None"
+                )
+            try:
+                self._act1[0] = act
+            except (ValueError, TypeError):
+                raise ValueError(
+                    f"`act` should have shape ({self.act_dim},). Received {np.shape(act)}"
+                ) from None
+        value = float(self._infer(self._feed1).flat[0])
+        if not math.isfinite(value):
+            self._raise_nonfinite(np.array([0]), np.array([value]))
+        return value
+
+    def _infer(self, feed: dict[str, np.ndarray]) -> np.ndarray:
+        if self._run is not None:
+            return self._run(self._outputs, feed, None)[0]
+        return self._session.run(self._outputs, feed)[0]  # pragma: no cover
+
+    def _raise_nonfinite(self, rows: np.ndarray, out: np.ndarray) -> None:
+        shown = ", ".join(f"row {i}: {out[i]}" for i in rows[:5])
+        raise ValueError(
+            f"Reward model {str(self.path)!r} should return finite rewards. Received "
+            f"{len(rows)} non-finite value(s) ({shown}); check the model's weights and the "
+            f"observations it is given"
+        )
+
+    # ----------------------------------------------------------------- checks
+    def check_spaces(self, env: Any) -> None:
+        """Check that an env's observation (and action) space fits the model.
+
+        Args:
+            env: a :class:`gymnasium.Env` or :class:`gymnasium.vector.VectorEnv`.
+
+        Example:
+            >>> import gymnasium as gym, tempfile, pathlib
+            >>> from gym_drex.testing import make_linear_model
+            >>> p = make_linear_model(pathlib.Path(tempfile.mkdtemp()) / "m.onnx", obs_dim=3)
+            >>> RewardModel.load(p).check_spaces(gym.make("Pendulum-v1"))  # fits: no error
+            >>> RewardModel.load(p).check_spaces(gym.make("CartPole-v1"))
+            Traceback (most recent call last):
+            ...
+            ValueError: Reward model ... but env 'CartPole-v1' has `observation_space` ...
+
+        Raises:
+            ValueError: showing both sides when a space does not fit.
+        """
+        obs_space = getattr(env, "single_observation_space", None) or env.observation_space
+        act_space = getattr(env, "single_action_space", None) or env.action_space
+        env_name = _env_name(env)
+        self._check_one("observations", "observation_space", self.obs_space, self.obs_dim,
+                        obs_space, env_name)
+        if self.uses_action:
+            self._check_one("actions", "action_space", self.act_space, self.act_dim,
+                            act_space, env_name)
+
+    def _check_one(
+        self, what: str, attr: str, want: dict | None, dim: int, space: spaces.Space, env_name: str
+    ) -> None:
+        try:
+            have = space_to_json(space)
+        except TypeError as e:
+            raise ValueError(f"{env_name}'s `{attr}` cannot feed a reward model: {e}") from None
+        have_dim = flat_dim(space)
+        ok = have_dim == dim and (want is None or spaces_compatible(want, have))
+        if not ok:
+            shown = want if want is not None else f"of flattened size {dim}"
+            raise ValueError(
+                f"Reward model {str(self.path)!r} expects {what} {shown} (flattened size "
+                f"{dim}), but {env_name} has `{attr}` {have} (flattened size {have_dim})"
+            )
+
+    # ------------------------------------------------------------ plumbing
+    def __reduce__(self) -> tuple:
+        # A session cannot be pickled; rebuild from the file (multiprocessing only;
+        # gym-drex never stores models as pickles).
+        return (type(self).load, (str(self.path),))
+
+    def __repr__(self) -> str:
+        return (
+            f"RewardModel({str(self.path)!r}, id={self.id!r}, env_id={self.env_id!r}, "
+            f"obs_dim={self.obs_dim}, act_dim={self.act_dim})"
+        )
+
+
+def _env_name(env: Any) -> str:
+    spec = getattr(env, "spec", None)
+    if spec is not None and getattr(spec, "id", None):
+        return f"env {spec.id!r}"
+    return f"env {type(getattr(env, 'unwrapped', env)).__name__}"
+
+
+def _read_card(card_path: Path, onnx_path: Path) -> dict[str, Any] | None:
+    if not card_path.is_file():
+        return None
+    try:
+        card = json.loads(card_path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{str(card_path)!r} should be a JSON object. Cannot read it: {e}") from e
+    if not isinstance(card, dict):
+        raise ValueError(
+            f"{str(card_path)!r} should be a JSON object. Received {type(card).__name__}"
+        )
+    want = card.get("sha256")
+    if want:
+        from gym_drex.store import sha256_file
+
+        have = sha256_file(onnx_path)
+        if have != want:
+            raise ValueError(
+                f"`sha256` in {str(card_path)!r} should match {onnx_path.name}. "
+                f"Card says {want}, file has {have}"
+            )
+    return card
+
+
+def _describe(
+    session: ort.InferenceSession, metadata: dict[str, str], onnx_path: Path
+) -> dict[str, Any]:
+    """Work out input/output names and sizes from the graph and the metadata."""
+    inputs = session.get_inputs()
+    outputs = session.get_outputs()
+    found = (
+        f"inputs {[(i.name, i.shape) for i in inputs]}, "
+        f"outputs {[(o.name, o.shape) for o in outputs]}"
+    )
+    name = repr(str(onnx_path))
+
+    def json_meta(key: str) -> Any:
+        value = metadata.get(META_KEYS[key])
+        if value is None:
+            return None
+        try:
+            return json.loads(value)
+        except json.JSONDecodeError as e:
+            raise ValueError(
+                f"`{META_KEYS[key]}` in {name} should be JSON. Received {value!r}"
+            ) from e
+
+    def int_meta(key: str) -> int | None:
+        value = metadata.get(META_KEYS[key])
+        if value is None:
+            return None
+        try:
+            return int(value)
+        except ValueError:
+            raise ValueError(
+                f"`{META_KEYS[key]}` in {name} should be an integer. Received {value!r}"
+            ) from None
+
+    if not metadata:
+        return _describe_bare(inputs, outputs, name, found)
+
+    version = metadata.get(META_KEYS["format_version"])
+    if version is None:
+        raise ValueError(
+            f"{name} has gym-drex metadata but no `{META_KEYS['format_version']}`; "
+            f"found keys {sorted(metadata)}"
+        )
+    if version != str(FORMAT_VERSION):
+        newer = version.isdigit() and int(version) > FORMAT_VERSION
+        advice = "; a newer gym-drex wrote it, upgrade gym-drex" if newer else ""
+        raise ValueError(
+            f"`{META_KEYS['format_version']}` in {name} should be {FORMAT_VERSION}, the "
+            f"format this gym-drex reads. Received {version!r}{advice}"
+        )
+    by_name = {i.name: i for i in inputs}
+    if "obs" not in by_name:
+        raise ValueError(f"{name} should have a graph input named 'obs'. Found {found}")
+    obs_dim = int_meta("obs_dim")
+    graph_obs = _static_dim(by_name["obs"].shape[-1]) if len(by_name["obs"].shape) == 2 else None
+    if len(by_name["obs"].shape) != 2:
+        raise ValueError(
+            f"Input 'obs' of {name} should have shape [batch, obs_dim]. "
+            f"Received {_shape_str(by_name['obs'].shape)}"
+        )
+    if obs_dim is None:
+        obs_dim = graph_obs
+    if obs_dim is None:
+        raise ValueError(f"{name} gives no `{META_KEYS['obs_dim']}` and its 'obs' input is dynamic")
+    if graph_obs is not None and graph_obs != obs_dim:
+        raise ValueError(
+            f"`{META_KEYS['obs_dim']}` in {name} says {obs_dim}, but its 'obs' input has "
+            f"shape {_shape_str(by_name['obs'].shape)}"
+        )
+    default_uses = "true" if "act" in by_name else "false"
+    uses_action_raw = metadata.get(META_KEYS["uses_action"], default_uses)
+    if uses_action_raw not in ("true", "false"):
+        raise ValueError(
+            f"`{META_KEYS['uses_action']}` in {name} should be 'true' or 'false'. "
+            f"Received {uses_action_raw!r}"
+        )
+    uses_action = uses_action_raw == "true"
+    act_dim = 0
+    if uses_action:
+        if "act" not in by_name:
+            raise ValueError(
+                f"{name} says it uses actions, so it should have a graph input named 'act'. "
+                f"Found {found}"
+            )
+        act_dim = int_meta("act_dim") or _static_dim(by_name["act"].shape[-1]) or 0
+        if act_dim <= 0:
+            raise ValueError(f"{name} uses actions but gives no positive `{META_KEYS['act_dim']}`")
+    out_names = [o.name for o in outputs]
+    out_name = "reward" if "reward" in out_names else out_names[0]
+    if len(outputs) != 1 and "reward" not in out_names:
+        raise ValueError(f"{name} should have an output named 'reward'. Found {found}")
+    env_kwargs = json_meta("env_kwargs") or {}
+    if not isinstance(env_kwargs, dict):
+        raise ValueError(
+            f"`{META_KEYS['env_kwargs']}` in {name} should be a JSON object. "
+            f"Received {env_kwargs!r}"
+        )
+    return {
+        "obs_name": "obs",
+        "act_name": "act" if uses_action else None,
+        "out_name": out_name,
+        "obs_dim": obs_dim,
+        "act_dim": act_dim,
+        "obs_space": json_meta("obs_space"),
+        "act_space": json_meta("act_space") if uses_action else None,
+        "model_id": metadata.get(META_KEYS["id"]),
+        "env_id": metadata.get(META_KEYS["env_id"]),
+        "env_kwargs": env_kwargs,
+    }
+
+
+def _describe_bare(inputs: list, outputs: list, name: str, found: str) -> dict[str, Any]:
+    """An ONNX file without gym-drex metadata: accept it if its shapes fit."""
+    expected = (
+        "one or two float inputs of shape [batch, dim] (obs[, act]) and one output of "
+        "shape [batch] or [batch, 1]"
+    )
+    dims = [
+        _static_dim(i.shape[1]) if len(i.shape) == 2 and i.type == "tensor(float)" else None
+        for i in inputs
+    ]
+    out_ok = len(outputs) == 1 and (
+        len(outputs[0].shape) == 1 or (len(outputs[0].shape) == 2 and outputs[0].shape[1] == 1)
+    )
+    if not (1 <= len(inputs) <= 2) or None in dims or not out_ok:
+        raise ValueError(
+            f"{name} has no gym-drex metadata, and its graph does not look like a reward "
+            f"model: expected {expected}. Found {found}"
+        )
+    warnings.warn(
+        f"{name} has no gym-drex metadata; loading it anyway from its input/output shapes "
+        f"(obs_dim {dims[0]}{f', act_dim {dims[1]}' if len(dims) == 2 else ''}). Its "
+        f"observation space cannot be checked beyond its size",
+        UserWarning,
+        stacklevel=4,
+    )
+    return {
+        "obs_name": inputs[0].name,
+        "act_name": inputs[1].name if len(inputs) == 2 else None,
+        "out_name": outputs[0].name,
+        "obs_dim": dims[0],
+        "act_dim": dims[1] if len(inputs) == 2 else 0,
+        "obs_space": None,
+        "act_space": None,
+        "model_id": None,
+        "env_id": None,
+        "env_kwargs": {},
+    }
