@@ -41,9 +41,9 @@ _LAZY = {
     "RewardModel": "gym_drex.reward_model",
     "LearnedRewardWrapper": "gym_drex.wrappers",
     "LearnedRewardVectorWrapper": "gym_drex.wrappers",
-    "fit": "gym_drex.fit.pipeline",
-    "FitConfig": "gym_drex.fit.config",
-    "FitResult": "gym_drex.fit.pipeline",
+    "fit": "gym_drex.training.pipeline",
+    "FitConfig": "gym_drex.training.config",
+    "FitResult": "gym_drex.training.pipeline",
 }
 
 

@@ -1,0 +1,208 @@
+"""FitConfig: every knob of the D-REX pipeline, with the two presets.
+
+The dataclass is the single source of truth: the CLI builds one ``--option`` per field
+from the field's ``help`` metadata. This module imports no torch, so ``gym-drex fit
+--help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+__all__ = ["FitConfig", "NOISE_TYPES", "PRESETS"]
+
+NOISE_TYPES = ("epsilon", "gaussian", "ou")
+PRESETS = ("improved", "drex")
+
+
+def _f(default: Any, help: str, **kw: Any) -> Any:
+    return field(default=default, metadata={"help": help, **kw})
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Configuration of :func:`gym_drex.training`. The defaults are the improved preset.
+
+    Use :meth:`improved` (the default) or :meth:`drex` (baseline D-REX, Brown et al.
+    2019) and override single knobs with :func:`dataclasses.replace` or keyword
+    arguments to the preset.
+
+    Example:
+        >>> FitConfig.drex().gamma, FitConfig.improved().gamma
+        (1.0, 0.99)
+        >>> FitConfig.improved(noise="ou", seed=3).noise
+        'ou'
+        >>> FitConfig(eta=1.5)
+        Traceback (most recent call last):
+        ...
+        ValueError: `eta` should be in [0, 1). Received 1.5
+
+    Raises:
+        ValueError: when a knob is out of range; the message names it.
+    """
+
+    seed: int = _f(0, "Seed for everything: BC, rollouts, pair sampling, reward net.")
+    # -- 1. behaviour cloning
+    bc_hidden: tuple[int, ...] = _f((256, 256), "Hidden layer sizes of the BC policy MLP.")
+    bc_lr: float = _f(1e-3, "Adam learning rate of behaviour cloning.")
+    bc_batch_size: int = _f(256, "Minibatch size of behaviour cloning.")
+    bc_max_epochs: int = _f(200, "Maximum BC epochs (early stopping usually ends sooner).")
+    bc_patience: int = _f(10, "BC epochs without validation improvement before stopping.")
+    bc_val_fraction: float = _f(0.1, "Fraction of demo transitions held out for BC early stopping.")
+    # -- 2. noise injection and rollouts
+    noise: Literal["epsilon", "gaussian", "ou"] = _f(
+        "epsilon", "Noise type: epsilon (greedy), gaussian (action) or ou (Ornstein-Uhlenbeck)."
+    )
+    noise_levels: int = _f(20, "Number of noise levels, evenly spaced in [0, max_noise].")
+    max_noise: float = _f(0.95, "Highest noise level (levels run from 0 to this, just under 1).")
+    rollouts_per_level: int = _f(5, "Training rollouts per noise level.")
+    eval_rollouts_per_level: int = _f(2, "Held-out rollouts per level, for the correlation report.")
+    horizon: int = _f(1000, "Rollout length in steps (the cap in variable-horizon mode).")
+    fixed_horizon: bool = _f(
+        True,
+        "Fixed-horizon rollouts: terminate_when_unhealthy=False where the env has it, else pad "
+        "with an absorbing last observation. False: episodes end on termination (baseline).",
+    )
+    # -- 3. automatic ranking
+    snippet_length: int = _f(50, "Length of the equal-length snippets compared in a pair.")
+    n_pairs: int = _f(6000, "Training pairs of snippets.")
+    n_val_pairs: int = _f(1000, "Held-out pairs for accuracy and early stopping.")
+    noise_margin: float = _f(
+        0.3, "Least noise-level difference between the two rollouts of a pair."
+    )
+    # -- 4. reward learning
+    gamma: float = _f(0.99, "Discount of the snippet value (1.0: undiscounted sum, baseline).")
+    eta: float = _f(0.1, "Preference noise: P = eta/2 + (1-eta) sigmoid(x) (0: Bradley-Terry).")
+    clip: float | None = _f(50.0, "Clip of the return difference x to [-clip, clip] (None: none).")
+    ensemble_size: int = _f(1, "Number of reward nets averaged (baseline D-REX: 3).")
+    reward_hidden: tuple[int, ...] = _f((256, 256), "Hidden layer sizes of the reward MLP.")
+    normalize_input: bool = _f(True, "Standardise observations inside the reward net.")
+    output: Literal["tanh", "linear"] = _f("tanh", "Output activation of the reward net.")
+    use_action: bool = _f(False, "Reward depends on the action too: R(s', a) instead of R(s').")
+    reward_lr: float = _f(1e-4, "Adam learning rate of the reward net.")
+    reward_weight_decay: float = _f(1e-4, "Adam weight decay of the reward net.")
+    reward_batch_size: int = _f(64, "Pairs per reward-learning minibatch.")
+    reward_max_epochs: int = _f(30, "Maximum reward-learning epochs over the training pairs.")
+    reward_patience: int = _f(3, "Epochs without validation-loss improvement before stopping.")
+    # -- misc
+    n_envs: int = _f(0, "Envs stepped together in a rollout batch (0: all rollouts at once).")
+    torch_threads: int = _f(1, "torch threads during the fit (1 keeps runs reproducible).")
+
+    def __post_init__(self) -> None:
+        def check(ok: bool, name: str, want: str) -> None:
+            if not ok:
+                raise ValueError(f"`{name}` should be {want}. Received {getattr(self, name)!r}")
+
+        check(self.noise in NOISE_TYPES, "noise", f"one of {NOISE_TYPES}")
+        check(self.output in ("tanh", "linear"), "output", "'tanh' or 'linear'")
+        check(0 <= self.eta < 1, "eta", "in [0, 1)")
+        check(0 < self.gamma <= 1, "gamma", "in (0, 1]")
+        check(self.clip is None or self.clip > 0, "clip", "positive or None")
+        check(0 <= self.max_noise < 1, "max_noise", "in [0, 1)")
+        check(0 <= self.noise_margin < 1, "noise_margin", "in [0, 1)")
+        check(0 < self.bc_val_fraction < 1, "bc_val_fraction", "in (0, 1)")
+        for name in (
+            "noise_levels", "rollouts_per_level", "horizon", "snippet_length", "n_pairs",
+            "n_val_pairs", "ensemble_size", "reward_batch_size", "reward_max_epochs",
+            "bc_batch_size", "bc_max_epochs", "torch_threads",
+        ):  # fmt: skip
+            check(int(getattr(self, name)) >= 1, name, "a positive integer")
+        check(self.noise_levels >= 2, "noise_levels", "at least 2")
+        check(self.eval_rollouts_per_level >= 0, "eval_rollouts_per_level", ">= 0")
+        check(self.n_envs >= 0, "n_envs", ">= 0")
+        check(self.snippet_length <= self.horizon, "snippet_length", f"<= horizon ({self.horizon})")
+        check(
+            self.noise_margin < self.max_noise,
+            "noise_margin",
+            f"smaller than max_noise ({self.max_noise}) so that pairs exist",
+        )
+        check(all(h >= 1 for h in self.reward_hidden), "reward_hidden", "positive sizes")
+        check(all(h >= 1 for h in self.bc_hidden), "bc_hidden", "positive sizes")
+
+    # The presets are the two columns of the table in DESIGN.md / the README.
+    @classmethod
+    def improved(cls, **overrides: Any) -> FitConfig:
+        """The source paper's improved recipe (the default).
+
+        Discounted (gamma 0.99), noise-tolerant (eta 0.1), clipped (50) preferences;
+        fixed-horizon rollouts; one normalised tanh reward net.
+
+        Example:
+            >>> FitConfig.improved().ensemble_size
+            1
+        """
+        return cls(**overrides)
+
+    @classmethod
+    def drex(cls, **overrides: Any) -> FitConfig:
+        """Baseline D-REX (Brown et al., CoRL 2019), kept for comparison.
+
+        Undiscounted sums, eta 0 (plain Bradley-Terry), no clip, variable-horizon
+        rollouts, an ensemble of 3 linear-output nets without input normalisation.
+
+        Example:
+            >>> c = FitConfig.drex()
+            >>> (c.eta, c.clip, c.fixed_horizon, c.ensemble_size, c.output)
+            (0.0, None, False, 3, 'linear')
+        """
+        base = dict(
+            gamma=1.0, eta=0.0, clip=None, fixed_horizon=False,
+            ensemble_size=3, normalize_input=False, output="linear",
+        )  # fmt: skip
+        base.update(overrides)
+        return cls(**base)
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> FitConfig:
+        """A preset by name: ``"improved"`` or ``"drex"``.
+
+        Example:
+            >>> FitConfig.preset("drex").eta
+            0.0
+        """
+        if name not in PRESETS:
+            import difflib
+
+            close = difflib.get_close_matches(name, PRESETS, n=1)
+            hint = f" Did you mean {close[0]!r}?" if close else ""
+            raise ValueError(f"`preset` should be one of {PRESETS}. Received {name!r}.{hint}")
+        return getattr(cls, name)(**overrides)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly dict of every field (tuples become lists).
+
+        Example:
+            >>> FitConfig().to_dict()["reward_hidden"]
+            [256, 256]
+        """
+        return {
+            k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> FitConfig:
+        """Inverse of :meth:`to_dict`; unknown keys are an error.
+
+        Example:
+            >>> FitConfig.from_dict(FitConfig.drex().to_dict()) == FitConfig.drex()
+            True
+        """
+        names = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - set(names))
+        if unknown:
+            raise ValueError(f"unknown FitConfig field(s) {unknown}; known: {sorted(names)}")
+        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        return cls(**kw)
+
+    @property
+    def levels(self) -> list[float]:
+        """The noise levels, evenly spaced from 0 to ``max_noise``.
+
+        Example:
+            >>> FitConfig(noise_levels=3, max_noise=0.9).levels
+            [0.0, 0.45, 0.9]
+        """
+        n = self.noise_levels
+        return [round(self.max_noise * i / (n - 1), 10) for i in range(n)]

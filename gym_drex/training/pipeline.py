@@ -1,0 +1,381 @@
+"""``gym_drex.training``: demonstrations in, an ONNX reward model out.
+
+The four D-REX stages read top to bottom in :func:`fit`: behaviour cloning, noise
+injection, automatic ranking into snippet pairs, reward learning; then export and
+report. Everything is seeded; nothing reads the env's reward except the report.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import re
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from gym_drex._format import CARD_FILENAME, MODEL_FILENAME, atomic_dir, space_to_json
+from gym_drex.demos import Demonstrations
+from gym_drex.training.bc import train_bc
+from gym_drex.training.config import FitConfig
+from gym_drex.training.export import check_parity, save_onnx, to_onnx
+from gym_drex.training.preferences import SnippetBank, sample_pairs
+from gym_drex.training.report import fidelity, plot_report
+from gym_drex.training.reward_net import RewardEnsemble, train_reward
+from gym_drex.training.rollouts import Rollout, collect_rollouts, env_spec
+
+__all__ = ["fit", "FitResult", "default_model_id"]
+
+
+@dataclass
+class FitResult:
+    """What :func:`fit` produced.
+
+    Attributes:
+        out_dir: the model folder, or None when nothing was written.
+        report: the contents of report.json (phase times, losses, accuracies,
+            correlations, true return per noise level).
+        card: the contents of card.json.
+        reward: the trained torch reward (an ensemble of one or more nets).
+        onnx_bytes: the serialised ONNX model.
+    """
+
+    out_dir: Path | None
+    report: dict[str, Any]
+    card: dict[str, Any]
+    reward: RewardEnsemble = field(repr=False)
+    onnx_bytes: bytes = field(repr=False)
+
+    @property
+    def model_path(self) -> Path | None:
+        """Path of model.onnx, when written."""
+        return None if self.out_dir is None else self.out_dir / MODEL_FILENAME
+
+    def predict(self, obs: np.ndarray, act: np.ndarray | None = None) -> np.ndarray:
+        """Learned rewards ``R(s'[, a])`` of a batch, with the torch model.
+
+        Example:
+            >>> result.predict(np.zeros((2, 3), np.float32)).shape  # doctest: +SKIP
+            (2,)
+        """
+        with torch.no_grad():
+            a = None if act is None else torch.as_tensor(np.asarray(act, np.float32))
+            return self.reward(torch.as_tensor(np.asarray(obs, np.float32)), a).numpy()
+
+
+def default_model_id(env_id: str) -> str:
+    """``DREX-<Name>-v0`` for a base env id: module prefix, namespace and version dropped.
+
+    Example:
+        >>> default_model_id("HalfCheetah-v5"), default_model_id("my_pkg:ns/Custom-v2")
+        ('DREX-HalfCheetah-v0', 'DREX-Custom-v0')
+    """
+    name = env_id.split(":", 1)[-1].split("/")[-1]
+    name = re.sub(r"-v\d+$", "", name)
+    return f"DREX-{name}-v0"
+
+
+@contextlib.contextmanager
+def _seeded(seed: int, threads: int) -> Iterator[None]:
+    """Seed torch and pin its thread count and determinism, restoring them after."""
+    old_threads = torch.get_num_threads()
+    old_det = torch.are_deterministic_algorithms_enabled()
+    torch.set_num_threads(threads)
+    torch.use_deterministic_algorithms(True)
+    torch.manual_seed(seed)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old_threads)
+        torch.use_deterministic_algorithms(old_det)
+
+
+class _Progress:
+    """One tqdm bar per phase when enabled; library code is silent otherwise."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self.bar = None
+
+    def phase(self, desc: str, total: int | None) -> None:
+        self.close()
+        if self.enabled:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=total, desc=desc, leave=True, dynamic_ncols=True)
+
+    def update(self, n: int = 1, **postfix: Any) -> None:
+        if self.bar is not None:
+            self.bar.update(n)
+            if postfix:
+                self.bar.set_postfix(postfix, refresh=False)
+
+    def set(self, value: int) -> None:
+        if self.bar is not None:
+            self.bar.update(value - self.bar.n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def fit(
+    demos: Demonstrations | str | os.PathLike,
+    *,
+    env_id: str | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    config: FitConfig | None = None,
+    out_dir: str | os.PathLike | None = None,
+    force: bool = False,
+    model_id: str | None = None,
+    progress: bool = False,
+    command: str | None = None,
+) -> FitResult:
+    """Learn a reward function from demonstrations with D-REX and export it to ONNX.
+
+    Args:
+        demos: a :class:`Demonstrations` or the path of a demos.npz file.
+        env_id: the env to roll out in; default ``demos.env_id``. The ``module:EnvId``
+            form imports ``module`` first (for custom envs).
+        env_kwargs: extra ``gym.make`` kwargs, over ``demos.env_kwargs``.
+        config: the knobs; default :meth:`FitConfig.improved`.
+        out_dir: folder to write model.onnx, card.json, report.json and report.png
+            into (atomically: all or nothing); None writes nothing.
+        force: replace an existing ``out_dir``.
+        model_id: the id the model registers as; default ``DREX-<Name>-v0``.
+        progress: show a progress bar per phase.
+        command: the command line that made this model, recorded in card.json.
+
+    Returns:
+        A :class:`FitResult`.
+
+    Example:
+        >>> from gym_drex.testing import pendulum_demos  # doctest: +SKIP
+        >>> cfg = FitConfig(noise_levels=3, rollouts_per_level=2, horizon=60,
+        ...                 snippet_length=20, n_pairs=100, n_val_pairs=20)  # doctest: +SKIP
+        >>> result = fit(pendulum_demos(), config=cfg, out_dir="pendulum-model")  # doctest: +SKIP
+        >>> sorted(p.name for p in result.out_dir.iterdir())  # doctest: +SKIP
+        ['card.json', 'model.onnx', 'report.json', 'report.png']
+
+    Raises:
+        FileExistsError: if ``out_dir`` exists and ``force`` is false (checked first).
+        gym_drex.demos.DemonstrationsError: if the demos do not fit the env.
+    """
+    config = config or FitConfig.improved()
+    if out_dir is not None and Path(out_dir).exists() and not force:
+        raise FileExistsError(
+            f"`out_dir` {str(out_dir)!r} already exists; pass force=True (--force) to replace it"
+        )
+    if not isinstance(demos, Demonstrations):
+        demos = Demonstrations.load(demos)
+    env_id = env_id or demos.env_id
+    env_kwargs = {**demos.env_kwargs, **(env_kwargs or {})}
+    env_spec(env_id)  # imports the module of a module:EnvId id, fails early if unknown
+    probe = gym.make(env_id, **env_kwargs)
+    obs_space, act_space = probe.observation_space, probe.action_space
+    try:
+        demos.validate(probe, min_length=1)
+    finally:
+        probe.close()
+    model_id = model_id or default_model_id(env_id)
+    bar = _Progress(progress)
+    times: dict[str, float] = {}
+
+    with _seeded(config.seed, config.torch_threads):
+        # 1. Behaviour cloning on the demonstrations.
+        t = time.perf_counter()
+        s, a = demos.transitions()
+        bar.phase("1/4 behaviour cloning", config.bc_max_epochs)
+        bc = train_bc(
+            s, a, obs_space, act_space, hidden=config.bc_hidden, lr=config.bc_lr,
+            batch_size=config.bc_batch_size, max_epochs=config.bc_max_epochs,
+            patience=config.bc_patience, val_fraction=config.bc_val_fraction,
+            rng=np.random.default_rng([config.seed, 1]),
+            progress=lambda e, v: bar.update(1, val_loss=f"{v:.4f}"),
+        )  # fmt: skip
+        times["bc"] = time.perf_counter() - t
+
+        # 2. Noise injection: rollouts of the cloned policy at every noise level.
+        t = time.perf_counter()
+        levels = np.repeat(config.levels, config.rollouts_per_level)
+        eval_levels = np.repeat(config.levels, config.eval_rollouts_per_level)
+        bar.phase("2/4 noisy rollouts", len(levels) + len(eval_levels))
+        roll = dict(
+            noise=config.noise, horizon=config.horizon, fixed_horizon=config.fixed_horizon,
+            env_kwargs=env_kwargs, n_envs=config.n_envs,
+        )  # fmt: skip
+        rollouts = collect_rollouts(
+            env_id, bc.policy.act, levels.tolist(), seed=config.seed * 1_000_003, progress=bar.set,
+            **roll,
+        )  # fmt: skip
+        # Held-out rollouts, from other env seeds, only for the fidelity report.
+        held_out = collect_rollouts(
+            env_id, bc.policy.act, eval_levels.tolist(), seed=config.seed * 1_000_003 + 500_000,
+            progress=lambda n: bar.set(len(levels) + n), **roll,
+        )  # fmt: skip
+        times["rollouts"] = time.perf_counter() - t
+
+        # 3. Automatic ranking: less noise is better; equal-length snippet pairs.
+        t = time.perf_counter()
+        bank = SnippetBank(rollouts, use_action=config.use_action)
+        rng = np.random.default_rng([config.seed, 2])
+        pair_kw = dict(snippet_length=config.snippet_length, margin=config.noise_margin, rng=rng)
+        train_pairs = sample_pairs(bank.levels, bank.lengths, n_pairs=config.n_pairs, **pair_kw)
+        val_pairs = sample_pairs(bank.levels, bank.lengths, n_pairs=config.n_val_pairs, **pair_kw)
+
+        # 4. Reward learning (T-REX loss with the improvements of FitConfig).
+        bar.phase("3/4 reward learning", config.reward_max_epochs)
+        learned = train_reward(
+            bank, train_pairs, val_pairs, snippet_length=config.snippet_length,
+            ensemble_size=config.ensemble_size, hidden=config.reward_hidden,
+            output=config.output, normalize_input=config.normalize_input, gamma=config.gamma,
+            eta=config.eta, clip=config.clip, lr=config.reward_lr,
+            weight_decay=config.reward_weight_decay, batch_size=config.reward_batch_size,
+            max_epochs=config.reward_max_epochs, patience=config.reward_patience,
+            rng=np.random.default_rng([config.seed, 3]),
+            progress=lambda e, row: bar.update(1, val_acc=f"{row['val_accuracy']:.3f}"),
+        )  # fmt: skip
+        times["reward"] = time.perf_counter() - t
+
+        # 5. Export to ONNX, checked against torch.
+        t = time.perf_counter()
+        bar.phase("4/4 export and report", 2)
+        uses_action = config.use_action
+        act_dim = 0 if bank.acts is None else int(bank.acts.shape[-1])
+        meta = {
+            "id": model_id,
+            "env_id": env_id,
+            "env_kwargs": env_kwargs,
+            "obs_space": space_to_json(obs_space),
+            "act_space": space_to_json(act_space),
+            "obs_dim": str(bank.obs.shape[-1]),
+            "act_dim": str(act_dim),
+            "uses_action": "true" if uses_action else "false",
+            "reward_convention": "next_obs",
+            "gym_drex_version": _version(),
+        }
+        proto = to_onnx(learned.reward, meta)
+        probe_obs = bank.obs.reshape(-1, bank.obs.shape[-1])[:: max(1, bank.obs.size // 20000)]
+        probe_act = (
+            None
+            if bank.acts is None
+            else bank.acts.reshape(-1, act_dim)[:: max(1, bank.obs.size // 20000)]
+        )
+        parity = check_parity(learned.reward, proto, probe_obs, probe_act)
+        bar.update(1)
+        times["export"] = time.perf_counter() - t
+
+        # 6. Report: true reward used here, for the first and only time.
+        fid = _fidelity(learned.reward, held_out, uses_action)
+        train_fid = _fidelity(learned.reward, rollouts, uses_action)
+    bar.close()
+    times["total"] = sum(times.values())
+    demo_returns = None if demos.returns is None else [float(r) for r in demos.returns]
+    report = {
+        "model_id": model_id,
+        "env_id": env_id,
+        "times_s": {k: round(v, 3) for k, v in times.items()},
+        "bc": {"train_loss": bc.train_loss, "val_loss": bc.val_loss, "epochs": bc.epochs},
+        "pairs": {"train": len(train_pairs), "val": len(val_pairs)},
+        "pair_accuracy": {"train": learned.train_accuracy, "val": learned.val_accuracy},
+        "reward": {"val_loss": learned.val_loss, "epochs": learned.epochs,
+                   "history": learned.history},
+        "held_out": {k: fid[k] for k in ("pearson", "spearman", "n_trajectories", "per_level")},
+        "train_rollouts": {k: train_fid[k] for k in ("pearson", "spearman", "n_trajectories")},
+        "rollout_lengths": {"mean": float(np.mean([r.length for r in rollouts])),
+                            "min": int(min(r.length for r in rollouts))},
+        "onnx_parity_max_abs_diff": parity,
+        "demo_returns": demo_returns,
+        "config": config.to_dict(),
+    }  # fmt: skip
+    card = {
+        "schema_version": 1,
+        "id": model_id,
+        "env_id": env_id,
+        "env_kwargs": env_kwargs,
+        "obs_space": meta["obs_space"],
+        "act_space": meta["act_space"],
+        "uses_action": uses_action,
+        "reward_convention": "next_obs",
+        "fit_config": config.to_dict(),
+        "seed": config.seed,
+        "metrics": {
+            "pair_accuracy": learned.val_accuracy,
+            "pair_accuracy_train": learned.train_accuracy,
+            "pearson": fid["pearson"],
+            "spearman": fid["spearman"],
+            "bc_val_loss": bc.val_loss,
+            "demo_returns": demo_returns,
+            "demo_mean_return": None if demo_returns is None else float(np.mean(demo_returns)),
+        },
+        "fit_time_s": round(times["total"], 1),
+        "gym_drex_version": _version(),
+    }
+    if command:
+        card["command"] = command
+    data = proto.SerializeToString()
+    written = None
+    if out_dir is not None:
+        with atomic_dir(out_dir, force=force) as tmp:
+            card["sha256"] = save_onnx(proto, tmp / MODEL_FILENAME)
+            (tmp / CARD_FILENAME).write_text(json.dumps(_clean(card), indent=2) + "\n")
+            (tmp / "report.json").write_text(json.dumps(_clean(report), indent=2) + "\n")
+            plot_report(
+                tmp / "report.png", learned=fid["learned"], true=fid["true"],
+                levels=fid["levels"], title=f"{model_id} on {env_id} (held-out rollouts)",
+                demo_returns=None if demo_returns is None else np.array(demo_returns),
+            )  # fmt: skip
+        written = Path(out_dir)
+    else:
+        import hashlib
+
+        card["sha256"] = hashlib.sha256(data).hexdigest()
+    bar.update(1)
+    return FitResult(written, _clean(report), _clean(card), learned.reward, data)
+
+
+def _fidelity(reward: RewardEnsemble, rollouts: list[Rollout], uses_action: bool) -> dict[str, Any]:
+    if not rollouts:
+        nan = float("nan")
+        return {"pearson": nan, "spearman": nan, "n_trajectories": 0, "per_level": [],
+                "learned": np.zeros(0), "true": np.zeros(0), "levels": np.zeros(0)}  # fmt: skip
+    learned = []
+    with torch.no_grad():
+        for r in rollouts:
+            n = len(r.acts)
+            o = torch.as_tensor(r.obs[1 : n + 1])
+            a = torch.as_tensor(r.acts.reshape(n, -1).astype(np.float32)) if uses_action else None
+            learned.append(float(reward(o, a).sum()))
+    learned = np.array(learned)
+    true = np.array([r.true_return for r in rollouts])
+    levels = np.array([r.level for r in rollouts])
+    out = fidelity(learned, true, levels)
+    out.update(learned=learned, true=true, levels=levels)
+    return out
+
+
+def _clean(obj: Any) -> Any:
+    """NaN -> None and numpy scalars -> Python, so the JSON is strict."""
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        return None if not np.isfinite(obj) else float(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+def _version() -> str:
+    from gym_drex import __version__
+
+    return __version__

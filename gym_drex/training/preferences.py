@@ -1,0 +1,182 @@
+"""Stage 3 of D-REX: automatically ranked snippet pairs, and the preference loss.
+
+Pairs are stored as indices (rollout, start) and gathered per minibatch, so memory
+does not grow with ``n_pairs * snippet_length * obs_dim``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from gym_drex.training.rollouts import Rollout
+
+__all__ = ["Pairs", "sample_pairs", "discounted_sum", "preference_loss", "SnippetBank"]
+
+
+class SnippetBank:
+    """The next-observations (and actions) of all rollouts, padded into one array.
+
+    Example:
+        >>> r = Rollout(np.arange(8, dtype=np.float32).reshape(4, 2), np.zeros((3, 1)),
+        ...             np.zeros(3), 0.0, 3)
+        >>> bank = SnippetBank([r])
+        >>> bank.gather(np.array([0]), np.array([1]), 2)[0].tolist()
+        [[[4.0, 5.0], [6.0, 7.0]]]
+    """
+
+    def __init__(self, rollouts: list[Rollout], use_action: bool = False) -> None:
+        # Usable steps: the whole (possibly padded) horizon in fixed-horizon mode, the
+        # real episode otherwise; both equal len(acts).
+        self.lengths = np.array([len(r.acts) for r in rollouts], np.int64)
+        self.levels = np.array([r.level for r in rollouts], np.float64)
+        h = int(self.lengths.max())
+        d = rollouts[0].obs.shape[1]
+        self.obs = np.zeros((len(rollouts), h, d), np.float32)
+        for k, r in enumerate(rollouts):
+            self.obs[k, : self.lengths[k]] = r.obs[1 : self.lengths[k] + 1]  # s', not s
+        self.acts = None
+        if use_action:
+            a_dim = int(np.prod(rollouts[0].acts.shape[1:])) or 1
+            self.acts = np.zeros((len(rollouts), h, a_dim), np.float32)
+            for k, r in enumerate(rollouts):
+                self.acts[k, : self.lengths[k]] = r.acts.reshape(len(r.acts), -1)
+
+    def gather(
+        self, rollout: np.ndarray, start: np.ndarray, length: int
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Snippets ``(B, length, obs_dim)`` (and actions) at the given positions."""
+        t = start[:, None] + np.arange(length)[None, :]
+        obs = self.obs[rollout[:, None], t]
+        acts = None if self.acts is None else self.acts[rollout[:, None], t]
+        return obs, acts
+
+
+@dataclass(frozen=True)
+class Pairs:
+    """Snippet pairs as indices into a :class:`SnippetBank`; ``i`` is preferred.
+
+    Attributes:
+        ri, si: rollout and start step of the preferred (less noisy) snippet.
+        rj, sj: rollout and start step of the other snippet.
+    """
+
+    ri: np.ndarray
+    si: np.ndarray
+    rj: np.ndarray
+    sj: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.ri)
+
+    def subset(self, idx: np.ndarray) -> Pairs:
+        """The pairs at ``idx``."""
+        return Pairs(self.ri[idx], self.si[idx], self.rj[idx], self.sj[idx])
+
+
+def sample_pairs(
+    levels: np.ndarray,
+    lengths: np.ndarray,
+    *,
+    n_pairs: int,
+    snippet_length: int,
+    margin: float,
+    rng: np.random.Generator,
+) -> Pairs:
+    """Draw ``n_pairs`` equal-length snippet pairs from rollouts whose levels differ by
+    at least ``margin``; the lower-noise snippet is labelled preferred (index ``i``).
+
+    Start positions are uniform over each rollout's usable length. Rollouts shorter
+    than ``snippet_length`` are not used.
+
+    Example:
+        >>> p = sample_pairs(np.array([0.0, 0.5, 0.9]), np.array([100, 100, 100]),
+        ...                  n_pairs=4, snippet_length=10, margin=0.3,
+        ...                  rng=np.random.default_rng(0))
+        >>> len(p), bool(np.all(np.array([0.0, 0.5, 0.9])[p.ri] < np.array([0.0, 0.5, 0.9])[p.rj]))
+        (4, True)
+
+    Raises:
+        ValueError: when no two usable rollouts are ``margin`` apart.
+    """
+    levels = np.asarray(levels, np.float64)
+    usable = np.flatnonzero(np.asarray(lengths) >= snippet_length)
+    a, b = np.meshgrid(usable, usable, indexing="ij")
+    ok = (levels[b] - levels[a]) >= margin - 1e-9  # a strictly less noisy than b
+    cand_i, cand_j = a[ok], b[ok]
+    if len(cand_i) == 0:
+        raise ValueError(
+            f"no rollout pair has noise levels at least `noise_margin`={margin} apart among "
+            f"{len(usable)} rollouts of at least `snippet_length`={snippet_length} steps "
+            f"(lengths {sorted(set(np.asarray(lengths).tolist()))[:10]})"
+        )
+    pick = rng.integers(0, len(cand_i), size=n_pairs)
+    ri, rj = cand_i[pick], cand_j[pick]
+    si = rng.integers(0, lengths[ri] - snippet_length + 1)
+    sj = rng.integers(0, lengths[rj] - snippet_length + 1)
+    return Pairs(ri, si, rj, sj)
+
+
+def discounted_sum(rewards: torch.Tensor, gamma: float) -> torch.Tensor:
+    """``sum_t gamma^t r_t`` over the last axis.
+
+    Example:
+        >>> discounted_sum(torch.tensor([[1.0, 1.0, 1.0]]), 0.5)
+        tensor([1.7500])
+    """
+    if gamma == 1.0:
+        return rewards.sum(-1)
+    t = torch.arange(rewards.shape[-1], dtype=rewards.dtype, device=rewards.device)
+    return (rewards * gamma**t).sum(-1)
+
+
+def preference_loss(
+    value_i: torch.Tensor, value_j: torch.Tensor, *, eta: float = 0.0, clip: float | None = None
+) -> torch.Tensor:
+    """Noise-tolerant, clipped Bradley-Terry loss for pairs where ``i`` is preferred.
+
+    .. math::
+
+        x = \\mathrm{clip}(V_i - V_j, -th, th), \\quad
+        P(i \\succ j) = \\eta / 2 + (1 - \\eta)\\,\\sigma(x), \\quad
+        L = -\\mathrm{mean}\\, \\log P(i \\succ j)
+
+    where ``V`` is a snippet's (discounted) predicted return. With ``eta = 0`` and no
+    clip this is T-REX's loss, ``-mean log sigmoid(V_i - V_j)``. The mixture is the one
+    of Christiano et al. (2017); the source paper's printed Eq. 2 has ``eta * 0.5``
+    outside the log, a typesetting slip. Clipping stops the gradient of pairs already
+    ranked by more than ``th``, which is the point: no single pair dominates.
+
+    Computed in log space (``logaddexp``), so it is finite for any input.
+
+    Args:
+        value_i, value_j: ``(B,)`` predicted values of the preferred and other snippet.
+        eta: probability that a label is wrong, in [0, 1).
+        clip: threshold ``th``; None for no clipping.
+
+    Example:
+        >>> vi, vj = torch.tensor([2.0]), torch.tensor([0.0])
+        >>> round(preference_loss(vi, vj).item(), 6)  # -log sigmoid(2)
+        0.126928
+        >>> round(preference_loss(vi, vj, eta=0.1).item(), 6)  # -log(.05 + .9 sigmoid(2))
+        0.158586
+
+    Raises:
+        ValueError: if ``eta`` is outside [0, 1) or ``clip`` is not positive.
+    """
+    if not 0 <= eta < 1:
+        raise ValueError(f"`eta` should be in [0, 1). Received {eta}")
+    if clip is not None and not clip > 0:
+        raise ValueError(f"`clip` should be positive or None. Received {clip}")
+    x = value_i - value_j
+    if clip is not None:
+        x = torch.clamp(x, -clip, clip)
+    log_p = torch.nn.functional.logsigmoid(x)
+    if eta > 0:
+        log_p = torch.logaddexp(
+            torch.full_like(log_p, math.log(eta / 2)), math.log(1 - eta) + log_p
+        )
+    return -log_p.mean()

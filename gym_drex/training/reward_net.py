@@ -1,0 +1,212 @@
+"""Stage 4 of D-REX: the reward net and its training on snippet pairs.
+
+One class, :class:`RewardNet`: an MLP ``R(s'[, a])`` with optional input
+standardisation (fixed statistics of the rollout observations) and a ``tanh`` or
+linear output. The baseline's ensemble is :class:`RewardEnsemble`, a list of them
+averaged in one place; each member has its own loss, so training the list jointly
+is the same as training the members one by one on the same minibatches.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from gym_drex.training.bc import mlp
+from gym_drex.training.preferences import Pairs, SnippetBank, discounted_sum, preference_loss
+
+__all__ = ["RewardNet", "RewardEnsemble", "RewardTrainResult", "train_reward"]
+
+
+class RewardNet(nn.Module):
+    """``R(s'[, a])``: standardise, MLP, then ``tanh`` (improved) or nothing (baseline).
+
+    Example:
+        >>> net = RewardNet(3, 0, hidden=(8,), output="tanh",
+        ...                 mean=np.zeros(3), std=np.ones(3))
+        >>> r = net(torch.zeros(2, 5, 3))
+        >>> r.shape, bool(torch.all(r.abs() <= 1))
+        (torch.Size([2, 5]), True)
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int = 0,
+        *,
+        hidden: tuple[int, ...] = (256, 256),
+        output: str = "tanh",
+        mean: np.ndarray | None = None,
+        std: np.ndarray | None = None,
+    ) -> None:
+        super().__init__()
+        in_dim = obs_dim + act_dim
+        self.obs_dim, self.act_dim, self.output = obs_dim, act_dim, output
+        self.net = mlp(in_dim, tuple(hidden), 1)
+        mean = np.zeros(in_dim) if mean is None else np.asarray(mean)
+        std = np.ones(in_dim) if std is None else np.asarray(std)
+        self.register_buffer("in_mean", torch.as_tensor(mean, dtype=torch.float32))
+        self.register_buffer("in_std", torch.as_tensor(std, dtype=torch.float32))
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor | None = None) -> torch.Tensor:
+        """Rewards of shape ``obs.shape[:-1]``."""
+        x = obs if act is None else torch.cat([obs, act], -1)
+        z = self.net((x - self.in_mean) / self.in_std).squeeze(-1)
+        return torch.tanh(z) if self.output == "tanh" else z
+
+
+class RewardEnsemble(nn.Module):
+    """The mean of one or more :class:`RewardNet` (the baseline uses three).
+
+    Example:
+        >>> e = RewardEnsemble([RewardNet(2, hidden=(4,), output="linear") for _ in range(3)])
+        >>> e(torch.zeros(7, 2)).shape, e.members(torch.zeros(7, 2)).shape
+        (torch.Size([7]), torch.Size([3, 7]))
+    """
+
+    def __init__(self, nets: list[RewardNet]) -> None:
+        super().__init__()
+        self.nets = nn.ModuleList(nets)
+
+    def members(self, obs: torch.Tensor, act: torch.Tensor | None = None) -> torch.Tensor:
+        """Each member's rewards, stacked on a new first axis."""
+        return torch.stack([n(obs, act) for n in self.nets])
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor | None = None) -> torch.Tensor:
+        """The ensemble reward: the average of the members."""
+        return self.members(obs, act).mean(0)
+
+
+@dataclass(frozen=True)
+class RewardTrainResult:
+    """The trained reward and its learning curve."""
+
+    reward: RewardEnsemble
+    train_accuracy: float
+    val_accuracy: float
+    val_loss: float
+    epochs: int
+    history: list[dict]
+
+
+def _pair_values(model: RewardEnsemble, bank: SnippetBank, pairs: Pairs, length: int, gamma: float):
+    oi, ai = bank.gather(pairs.ri, pairs.si, length)
+    oj, aj = bank.gather(pairs.rj, pairs.sj, length)
+
+    def t(x):
+        return None if x is None else torch.as_tensor(x)
+
+    ri = model.members(t(oi), t(ai))  # (M, B, L)
+    rj = model.members(t(oj), t(aj))
+    return discounted_sum(ri, gamma), discounted_sum(rj, gamma)  # (M, B)
+
+
+def _evaluate(model, bank, pairs, length, gamma, eta, clip, batch=1024):
+    losses, correct = [], []
+    with torch.no_grad():
+        for s in range(0, len(pairs), batch):
+            sub = pairs.subset(np.arange(s, min(s + batch, len(pairs))))
+            vi, vj = _pair_values(model, bank, sub, length, gamma)
+            losses.append(
+                sum(preference_loss(vi[m], vj[m], eta=eta, clip=clip) for m in range(len(vi)))
+                .item() * len(sub)
+            )  # fmt: skip
+            correct.append((vi.mean(0) > vj.mean(0)).numpy())
+    return float(np.sum(losses) / len(pairs)), float(np.concatenate(correct).mean())
+
+
+def train_reward(
+    bank: SnippetBank,
+    train_pairs: Pairs,
+    val_pairs: Pairs,
+    *,
+    snippet_length: int,
+    ensemble_size: int = 1,
+    hidden: tuple[int, ...] = (256, 256),
+    output: str = "tanh",
+    normalize_input: bool = True,
+    gamma: float = 0.99,
+    eta: float = 0.1,
+    clip: float | None = 50.0,
+    lr: float = 1e-4,
+    weight_decay: float = 1e-4,
+    batch_size: int = 64,
+    max_epochs: int = 30,
+    patience: int = 3,
+    rng: np.random.Generator,
+    progress: Callable[[int, dict], None] | None = None,
+) -> RewardTrainResult:
+    """Fit the reward to the ranked pairs with Adam, keeping the best validation epoch.
+
+    Input statistics for normalisation come from the observations in ``bank``
+    (rollouts of the cloned policy), never from rewards.
+
+    Example:
+        >>> from gym_drex.training.rollouts import Rollout
+        >>> from gym_drex.training.preferences import sample_pairs
+        >>> g = np.random.default_rng(0); _ = torch.manual_seed(0)
+        >>> rolls = [Rollout(g.normal(lv, 1, (31, 2)).astype(np.float32), np.zeros((30, 1)),
+        ...                  np.zeros(30), lv, 30) for lv in (0.0, 0.0, 0.9, 0.9)]
+        >>> bank = SnippetBank(rolls)
+        >>> kw = dict(n_pairs=200, snippet_length=5, margin=0.3)
+        >>> tr = sample_pairs(bank.levels, bank.lengths, rng=g, **kw)
+        >>> va = sample_pairs(bank.levels, bank.lengths, rng=g, **kw)
+        >>> res = train_reward(bank, tr, va, snippet_length=5, hidden=(16,), lr=1e-2,
+        ...                    max_epochs=5, rng=g)
+        >>> res.val_accuracy > 0.9
+        True
+    """
+    obs_dim = bank.obs.shape[-1]
+    act_dim = 0 if bank.acts is None else bank.acts.shape[-1]
+    mean = std = None
+    if normalize_input:
+        flat = [bank.obs[k, : bank.lengths[k]] for k in range(len(bank.lengths))]
+        x = np.concatenate(flat)
+        if bank.acts is not None:
+            xa = np.concatenate([bank.acts[k, : bank.lengths[k]] for k in range(len(bank.lengths))])
+            x = np.concatenate([x, xa], -1)
+        mean, std = x.mean(0), x.std(0) + 1e-6
+    model = RewardEnsemble(
+        [
+            RewardNet(obs_dim, act_dim, hidden=hidden, output=output, mean=mean, std=std)
+            for _ in range(ensemble_size)
+        ]
+    )
+    opt = torch.optim.Adam(model.parameters(), lr=lr, weight_decay=weight_decay)
+    best, best_state, bad, history = math.inf, None, 0, []
+    epoch = 0
+    for epoch in range(1, max_epochs + 1):
+        model.train()
+        order = rng.permutation(len(train_pairs))
+        for s in range(0, len(order), batch_size):
+            sub = train_pairs.subset(order[s : s + batch_size])
+            vi, vj = _pair_values(model, bank, sub, snippet_length, gamma)
+            # Members are independent: the sum of their losses trains each on its own.
+            loss = sum(preference_loss(vi[m], vj[m], eta=eta, clip=clip) for m in range(len(vi)))
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        model.eval()
+        val_loss, val_acc = _evaluate(model, bank, val_pairs, snippet_length, gamma, eta, clip)
+        row = {"epoch": epoch, "val_loss": val_loss, "val_accuracy": val_acc}
+        history.append(row)
+        if progress is not None:
+            progress(epoch, row)
+        if val_loss < best - 1e-6:
+            best, best_state, bad = val_loss, copy.deepcopy(model.state_dict()), 0
+        else:
+            bad += 1
+            if bad >= patience:
+                break
+    if best_state is not None:
+        model.load_state_dict(best_state)
+    model.eval()
+    _, train_acc = _evaluate(model, bank, train_pairs, snippet_length, gamma, eta, clip)
+    val_loss, val_acc = _evaluate(model, bank, val_pairs, snippet_length, gamma, eta, clip)
+    return RewardTrainResult(model, train_acc, val_acc, val_loss, epoch, history)

@@ -1,0 +1,202 @@
+"""Stage 2 of D-REX, continued: noisy rollouts of the cloned policy.
+
+Rollouts of one batch step together: the policy runs once per step on the whole
+batch, so a 100-rollout batch costs little more in torch than a single one.
+
+Fixed horizon (improved preset): envs with a ``terminate_when_unhealthy`` option are
+made with it off; an env that still ends early is padded to the horizon with its
+last observation (an absorbing state). Variable horizon (baseline): a rollout ends
+when its episode does. The true reward is recorded for reports only; nothing in
+reward learning reads it.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from gym_drex.training.noise import ActionNoise
+
+__all__ = ["Rollout", "collect_rollouts", "make_rollout_env", "flatten_obs", "env_spec"]
+
+
+@dataclass(frozen=True)
+class Rollout:
+    """One noisy rollout.
+
+    Attributes:
+        obs: ``(H + 1, obs_dim)`` flat observations, the reset observation first.
+            ``obs[1:]`` are the next-observations s' the reward is computed on.
+        acts: ``(H, *act_shape)`` actions taken.
+        true_rews: ``(H,)`` the env's reward, for reports only (0 on padding).
+        level: the noise level.
+        length: real steps before any absorbing padding (``H`` when none).
+    """
+
+    obs: np.ndarray
+    acts: np.ndarray
+    true_rews: np.ndarray
+    level: float
+    length: int
+
+    @property
+    def true_return(self) -> float:
+        """Sum of the env's rewards (reports only)."""
+        return float(self.true_rews.sum())
+
+
+def env_spec(env_id: str) -> gym.envs.registration.EnvSpec:
+    """The EnvSpec of ``env_id``, importing the module of a ``module:EnvId`` id first.
+
+    Example:
+        >>> env_spec("Pendulum-v1").max_episode_steps
+        200
+    """
+    if ":" in env_id:
+        module, env_id = env_id.split(":", 1)
+        importlib.import_module(module)
+    return gym.spec(env_id)
+
+
+def _accepts(env_id: str, kwarg: str) -> bool:
+    spec = env_spec(env_id)
+    if kwarg in (spec.kwargs or {}):
+        return True
+    try:
+        creator = gym.envs.registration.load_env_creator(spec.entry_point)
+        return kwarg in inspect.signature(creator).parameters
+    except (TypeError, ValueError, ImportError, AttributeError):
+        return False
+
+
+def make_rollout_env(
+    env_id: str, *, horizon: int, fixed_horizon: bool, env_kwargs: dict | None = None
+) -> gym.Env:
+    """Make the env rollouts run in.
+
+    With ``fixed_horizon``, ``terminate_when_unhealthy=False`` is passed where the env
+    takes it (the user's ``env_kwargs`` win), and the time limit is the horizon.
+
+    Example:
+        >>> env = make_rollout_env("Pendulum-v1", horizon=50, fixed_horizon=True)
+        >>> env.spec.max_episode_steps
+        50
+    """
+    kwargs = dict(env_kwargs or {})
+    if fixed_horizon and _accepts(env_id, "terminate_when_unhealthy"):
+        kwargs.setdefault("terminate_when_unhealthy", False)
+    return gym.make(env_id, max_episode_steps=horizon, **kwargs)
+
+
+def flatten_obs(space: spaces.Space, obs) -> np.ndarray:
+    """One observation as a flat float32 vector (``gymnasium.spaces.flatten``).
+
+    Example:
+        >>> flatten_obs(spaces.Box(0, 1, (2, 2)), np.ones((2, 2))).shape
+        (4,)
+    """
+    if isinstance(space, spaces.Box):
+        return np.asarray(obs, np.float32).reshape(-1)
+    return np.asarray(spaces.flatten(space, obs), np.float32)
+
+
+def collect_rollouts(
+    env_id: str,
+    act: Callable[[np.ndarray], np.ndarray],
+    levels: list[float],
+    *,
+    noise: str,
+    horizon: int,
+    fixed_horizon: bool,
+    seed: int,
+    env_kwargs: dict | None = None,
+    n_envs: int = 0,
+    progress: Callable[[int], None] | None = None,
+) -> list[Rollout]:
+    """Roll out the greedy policy ``act`` once per entry of ``levels``, with noise.
+
+    Rollout ``k`` resets its env with ``seed + k`` and draws its noise from a
+    generator seeded by ``(seed, k)``, so results do not depend on ``n_envs``.
+
+    Args:
+        act: greedy policy on a batch of flat observations ``(N, obs_dim)``.
+        levels: one noise level per rollout.
+        n_envs: rollouts stepped together (0: all at once).
+        progress: called with the number of rollouts finished so far.
+
+    Example:
+        >>> act = lambda o: np.zeros((len(o), 1), np.float32)
+        >>> rs = collect_rollouts("Pendulum-v1", act, [0.0, 0.5], noise="gaussian",
+        ...                       horizon=20, fixed_horizon=True, seed=0)
+        >>> [r.obs.shape for r in rs], [r.length for r in rs]
+        ([(21, 3), (21, 3)], [20, 20])
+    """
+    n_total = len(levels)
+    batch = n_total if n_envs <= 0 else min(n_envs, n_total)
+    envs = [
+        make_rollout_env(
+            env_id, horizon=horizon, fixed_horizon=fixed_horizon, env_kwargs=env_kwargs
+        )
+        for _ in range(batch)
+    ]
+    obs_space, act_space = envs[0].observation_space, envs[0].action_space
+    out: list[Rollout] = []
+    try:
+        for start in range(0, n_total, batch):
+            idx = list(range(start, min(start + batch, n_total)))
+            out.extend(
+                _run_batch(envs[: len(idx)], act, [levels[k] for k in idx], idx, noise,
+                           horizon, fixed_horizon, seed, obs_space, act_space)
+            )  # fmt: skip
+            if progress is not None:
+                progress(len(out))
+    finally:
+        for e in envs:
+            e.close()
+    return out
+
+
+def _run_batch(envs, act, levels, idx, noise, horizon, fixed_horizon, seed, obs_space, act_space):
+    n = len(envs)
+    # One generator per rollout, so a rollout's noise is the same whatever the batching.
+    rngs = [np.random.default_rng([seed, k]) for k in idx]
+    noises = [ActionNoise(noise, [lv], act_space, r) for lv, r in zip(levels, rngs, strict=False)]
+    obs_dim = spaces.flatdim(obs_space)
+    obs = np.zeros((n, horizon + 1, obs_dim), np.float32)
+    acts = np.zeros((n, horizon, *act_space.shape), act_space.dtype)
+    rews = np.zeros((n, horizon), np.float64)
+    length = np.full(n, horizon)
+    alive = np.ones(n, bool)
+    for i, (env, k) in enumerate(zip(envs, idx, strict=False)):
+        o, _ = env.reset(seed=seed + k)
+        obs[i, 0] = flatten_obs(obs_space, o)
+    for t in range(horizon):
+        live = np.flatnonzero(alive)
+        if len(live) == 0:
+            break
+        greedy = act(obs[live, t])
+        for j, i in enumerate(live):
+            a = noises[i](greedy[j : j + 1])[0]
+            o, r, term, trunc, _ = envs[i].step(a)
+            obs[i, t + 1] = flatten_obs(obs_space, o)
+            acts[i, t] = a
+            rews[i, t] = r
+            if term or trunc:
+                alive[i] = False
+                length[i] = t + 1
+    rollouts = []
+    for i in range(n):
+        T = int(length[i])
+        if fixed_horizon:
+            obs[i, T + 1 :] = obs[i, T]  # absorbing state to the horizon
+            o, a, r = obs[i], acts[i], rews[i]
+        else:
+            o, a, r = obs[i, : T + 1], acts[i, :T], rews[i, :T]
+        rollouts.append(Rollout(o.copy(), a.copy(), r.copy(), float(levels[i]), T))
+    return rollouts
