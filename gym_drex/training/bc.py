@@ -136,7 +136,7 @@ def train_bc(
         >>> x = np.random.default_rng(0).normal(size=(200, 3)).astype(np.float32)
         >>> y = np.tanh(x[:, :2])
         >>> r = train_bc(x, y, Box(-9, 9, (3,)), Box(-1, 1, (2,)), hidden=(32,),
-        ...              max_epochs=50, rng=np.random.default_rng(0))
+        ...              batch_size=32, max_epochs=50, rng=np.random.default_rng(0))
         >>> r.val_loss < 0.05
         True
     """

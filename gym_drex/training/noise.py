@@ -60,7 +60,7 @@ class ActionNoise:
             self.high = act_space.high.astype(np.float64)
             if not (np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high))):
                 raise ValueError(
-                    f"`act_space` should have finite bounds to scale the noise. Received {act_space}"
+                    f"`act_space` should have finite bounds to scale noise. Received {act_space}"
                 )
             self.half = (self.high - self.low) / 2
         self._ou = None

@@ -162,7 +162,7 @@ def preference_loss(
         >>> round(preference_loss(vi, vj).item(), 6)  # -log sigmoid(2)
         0.126928
         >>> round(preference_loss(vi, vj, eta=0.1).item(), 6)  # -log(.05 + .9 sigmoid(2))
-        0.158586
+        0.171124
 
     Raises:
         ValueError: if ``eta`` is outside [0, 1) or ``clip`` is not positive.

@@ -56,7 +56,7 @@ def fidelity(
     Example:
         >>> f = fidelity(np.array([3.0, 2, 1]), np.array([30.0, 20, 5]), np.array([0, .5, .9]))
         >>> round(f["pearson"], 3), f["spearman"], len(f["per_level"])
-        (0.971, 1.0, 3)
+        (0.993, 1.0, 3)
     """
     learned, true, levels = map(np.asarray, (learned_returns, true_returns, levels))
     per_level = []
