@@ -1,0 +1,69 @@
+import numpy as np
+import pytest
+
+from gym_drex.training.rollouts import collect_rollouts, make_rollout_env
+
+
+def zeros(n_act):
+    return lambda o: np.zeros((len(o), n_act), np.float32)
+
+
+def test_fixed_horizon_turns_off_unhealthy_termination():
+    env = make_rollout_env("Hopper-v5", horizon=300, fixed_horizon=True)
+    assert env.unwrapped._terminate_when_unhealthy is False
+    assert env.spec.max_episode_steps == 300
+    # The user's own choice wins.
+    env = make_rollout_env("Hopper-v5", horizon=300, fixed_horizon=True,
+                           env_kwargs={"terminate_when_unhealthy": True})  # fmt: skip
+    assert env.unwrapped._terminate_when_unhealthy is True
+
+
+def test_fixed_horizon_hopper_runs_the_whole_horizon():
+    (r,) = collect_rollouts("Hopper-v5", zeros(3), [0.9], noise="epsilon", horizon=200,
+                            fixed_horizon=True, seed=0)  # fmt: skip
+    assert r.length == 200 and r.obs.shape == (201, 11)
+
+
+def test_variable_horizon_ends_with_the_episode():
+    (r,) = collect_rollouts("Hopper-v5", zeros(3), [0.9], noise="epsilon", horizon=200,
+                            fixed_horizon=False, seed=0)  # fmt: skip
+    assert r.length < 200
+    assert r.obs.shape == (r.length + 1, 11) and r.acts.shape == (r.length, 3)
+
+
+def test_absorbing_padding_for_envs_without_the_option():
+    # CartPole has no terminate_when_unhealthy: pad with the last observation.
+    act = lambda o: np.zeros(len(o), np.int64)  # noqa: E731  (always push left: falls fast)
+    (r,) = collect_rollouts("CartPole-v1", act, [0.0], noise="epsilon", horizon=100,
+                            fixed_horizon=True, seed=0)  # fmt: skip
+    assert r.length < 100
+    assert r.obs.shape == (101, 4)
+    assert np.all(r.obs[r.length :] == r.obs[r.length])
+    assert np.all(r.true_rews[r.length :] == 0)
+
+
+def test_rollouts_do_not_depend_on_batching_and_are_seeded():
+    kw = dict(noise="gaussian", horizon=50, fixed_horizon=True, seed=3)
+    a = collect_rollouts("Pendulum-v1", zeros(1), [0.1, 0.5, 0.9], **kw)
+    b = collect_rollouts("Pendulum-v1", zeros(1), [0.1, 0.5, 0.9], n_envs=2, **kw)
+    for x, y in zip(a, b, strict=True):
+        assert np.array_equal(x.obs, y.obs) and np.array_equal(x.acts, y.acts)
+    c = collect_rollouts("Pendulum-v1", zeros(1), [0.1, 0.5, 0.9], **{**kw, "seed": 4})
+    assert not np.array_equal(a[1].obs, c[1].obs)
+
+
+def test_more_noise_less_return_for_a_good_policy():
+    from fit_helpers import pd_action
+
+    act = lambda o: np.stack([pd_action(x) for x in o])  # noqa: E731
+    rs = collect_rollouts("Pendulum-v1", act, [0.0] * 3 + [0.9] * 3, noise="epsilon",
+                          horizon=200, fixed_horizon=True, seed=0)  # fmt: skip
+    good = np.mean([r.true_return for r in rs[:3]])
+    bad = np.mean([r.true_return for r in rs[3:]])
+    assert good > bad
+
+
+def test_unknown_env_is_an_error():
+    with pytest.raises(Exception, match="HalfCheeta"):
+        collect_rollouts("HalfCheeta-v5", zeros(6), [0.0], noise="epsilon", horizon=5,
+                         fixed_horizon=True, seed=0)  # fmt: skip
