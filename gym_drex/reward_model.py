@@ -504,9 +504,20 @@ def _describe(
                 f"{name} says it uses actions, so it should have a graph input named 'act'. "
                 f"Found {found}"
             )
-        act_dim = int_meta("act_dim") or _static_dim(by_name["act"].shape[-1]) or 0
-        if act_dim <= 0:
-            raise ValueError(f"{name} uses actions but gives no positive `{META_KEYS['act_dim']}`")
+        act_shape = by_name["act"].shape
+        graph_act = _static_dim(act_shape[-1]) if len(act_shape) == 2 else None
+        act_dim = int_meta("act_dim")
+        act_dim = graph_act if act_dim is None else act_dim
+        if act_dim is None or act_dim <= 0:
+            raise ValueError(
+                f"{name} uses actions, so `{META_KEYS['act_dim']}` should be a positive "
+                f"integer. Received {metadata.get(META_KEYS['act_dim'])!r}"
+            )
+        if len(act_shape) != 2 or (graph_act is not None and graph_act != act_dim):
+            raise ValueError(
+                f"`{META_KEYS['act_dim']}` in {name} says {act_dim}, but its 'act' input has "
+                f"shape {_shape_str(act_shape)}"
+            )
     out_names = [o.name for o in outputs]
     out_name = "reward" if "reward" in out_names else out_names[0]
     if len(outputs) != 1 and "reward" not in out_names:
