@@ -51,6 +51,11 @@ def __getattr__(name: str) -> Any:
     if name in _LAZY:
         import importlib
 
+        if _LAZY[name].startswith("gym_drex.training.") and name != "FitConfig":
+            from gym_drex.training import require_torch
+
+            require_torch()
+
         return getattr(importlib.import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'gym_drex' has no attribute {name!r}")
 

@@ -55,7 +55,9 @@ def main(argv: list[str] | None = None) -> int:
         >>> main(["models", "--help"])  # doctest: +SKIP
     """
     parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
+    args.argv = argv  # the command line, recorded in what a verb writes (card.json)
     if getattr(args, "func", None) is None:
         parser.print_help()
         return 2

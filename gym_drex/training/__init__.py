@@ -9,11 +9,24 @@ injection), :mod:`~gym_drex.training.preferences` (automatic ranking and the los
 DESIGN.md calls this folder ``fit/``; it is ``training/`` so that ``gym_drex.fit`` can
 stay a plain function: a subpackage named ``fit`` would replace the ``gym_drex.fit``
 attribute with itself the moment it is imported.
+
+Importing this package (and :mod:`~gym_drex.training.config`) loads no torch, so
+``gym-drex fit --help`` stays fast.
 """
 
-try:
-    import torch  # noqa: F401
-except ImportError as e:  # pragma: no cover - depends on the environment
-    raise ImportError(
-        "gym-drex's training half needs torch and stable-baselines3: pip install 'gym-drex[train]'"
-    ) from e
+__all__ = ["require_torch"]
+
+
+def require_torch() -> None:
+    """Raise an ImportError naming the extra to install when torch is missing.
+
+    Example:
+        >>> require_torch()  # torch is installed here
+    """
+    import importlib.util
+
+    for name in ("torch", "onnx"):
+        if importlib.util.find_spec(name) is None:
+            raise ImportError(
+                f"gym-drex's training half needs {name}: pip install 'gym-drex[train]'"
+            )

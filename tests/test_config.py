@@ -1,0 +1,49 @@
+import dataclasses
+
+import pytest
+
+from gym_drex.training.config import FitConfig
+
+
+def test_presets_are_the_design_table():
+    imp, base = FitConfig.improved(), FitConfig.drex()
+    assert (imp.gamma, imp.eta, imp.clip, imp.fixed_horizon, imp.horizon) == (0.99, 0.1, 50.0, True, 1000)
+    assert (imp.ensemble_size, imp.normalize_input, imp.output, imp.noise) == (1, True, "tanh", "epsilon")
+    assert (base.gamma, base.eta, base.clip, base.fixed_horizon) == (1.0, 0.0, None, False)
+    assert (base.ensemble_size, base.normalize_input, base.output) == (3, False, "linear")
+    assert FitConfig() == imp
+
+
+def test_every_knob_can_be_set_alone():
+    for f in dataclasses.fields(FitConfig):
+        assert f.metadata.get("help"), f"{f.name} has no help text"
+    assert FitConfig.drex(eta=0.2).eta == 0.2 and FitConfig.drex(eta=0.2).gamma == 1.0
+
+
+def test_levels_run_from_zero_to_just_under_one():
+    lv = FitConfig().levels
+    assert len(lv) == 20 and lv[0] == 0 and lv[-1] == 0.95
+
+
+def test_round_trip():
+    c = FitConfig.drex(noise="ou", reward_hidden=(64,))
+    assert FitConfig.from_dict(c.to_dict()) == c
+    with pytest.raises(ValueError, match="unknown FitConfig field"):
+        FitConfig.from_dict({"gama": 0.9})
+
+
+@pytest.mark.parametrize(
+    "kw, name",
+    [({"eta": 1.0}, "eta"), ({"gamma": 0}, "gamma"), ({"clip": -1.0}, "clip"),
+     ({"noise": "pink"}, "noise"), ({"snippet_length": 2000}, "snippet_length"),
+     ({"noise_levels": 1}, "noise_levels"), ({"max_noise": 1.0}, "max_noise"),
+     ({"n_pairs": 0}, "n_pairs"), ({"noise_margin": 0.99}, "noise_margin")],
+)  # fmt: skip
+def test_bad_values_name_the_knob(kw, name):
+    with pytest.raises(ValueError, match=f"`{name}`"):
+        FitConfig(**kw)
+
+
+def test_unknown_preset_suggests():
+    with pytest.raises(ValueError, match="Did you mean 'drex'"):
+        FitConfig.preset("dreks")

@@ -1,0 +1,183 @@
+"""End-to-end fits on tiny configs (seconds each) and the pipeline's guarantees."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from fit_helpers import pendulum_demos, tiny_config
+
+import gym_drex
+from gym_drex import FitConfig, RewardModel
+from gym_drex.training import pipeline
+
+FIXED = np.random.default_rng(99).normal(size=(64, 3)).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def demos():
+    return pendulum_demos()
+
+
+@pytest.fixture(scope="module")
+def fitted(demos, tmp_path_factory):
+    out = tmp_path_factory.mktemp("fit") / "pendulum"
+    return gym_drex.fit(demos, config=tiny_config(), out_dir=out)
+
+
+def test_fit_writes_a_complete_model_folder(fitted):
+    names = sorted(p.name for p in fitted.out_dir.iterdir())
+    assert names == ["card.json", "model.onnx", "report.json", "report.png"]
+    card = json.loads((fitted.out_dir / "card.json").read_text())
+    assert card["id"] == "DREX-Pendulum-v0" and card["env_id"] == "Pendulum-v1"
+    from gym_drex.training.export import sha256_file
+
+    assert card["sha256"] == sha256_file(fitted.model_path)
+    report = json.loads((fitted.out_dir / "report.json").read_text())
+    for key in ("bc", "rollouts", "reward", "export", "total"):
+        assert report["times_s"][key] >= 0
+    assert 0 <= report["pair_accuracy"]["val"] <= 1
+    assert report["held_out"]["n_trajectories"] == 4
+    assert len(report["held_out"]["per_level"]) == 4
+    assert report["onnx_parity_max_abs_diff"] < 1e-5
+
+
+def test_exported_model_matches_torch_and_loads_in_the_runtime(fitted):
+    model = RewardModel.load(fitted.out_dir)
+    assert model.obs_dim == 3 and not model.uses_action
+    np.testing.assert_allclose(model(FIXED), fitted.predict(FIXED), atol=1e-5)
+
+
+def test_training_and_wrapper_share_the_reward_convention(fitted):
+    """The wrapper's reward for (s, a) -> s' is R(s'), the quantity snippets sum."""
+    env = gym_drex.LearnedRewardWrapper(gym.make("Pendulum-v1"), fitted.model_path)
+    env.reset(seed=0)
+    obs, r, *_ = env.step(np.array([0.5], np.float32))
+    assert r == pytest.approx(float(fitted.predict(obs[None])[0]), abs=1e-5)
+
+
+def test_same_seed_same_model(demos, fitted):
+    again = gym_drex.fit(demos, config=tiny_config())
+    assert np.array_equal(again.predict(FIXED), fitted.predict(FIXED))
+    assert again.onnx_bytes == fitted.onnx_bytes
+
+
+def test_other_seed_other_model(demos, fitted):
+    other = gym_drex.fit(demos, config=tiny_config(seed=1))
+    assert not np.allclose(other.predict(FIXED), fitted.predict(FIXED))
+
+
+def test_ground_truth_reward_is_never_used(demos, fitted):
+    """Fitting where every env reward is replaced by noise gives the same model."""
+    import drex_test_envs  # noqa: F401  (registers DrexTestNoisyPendulum-v0)
+
+    with pytest.warns(UserWarning, match="env_id"):
+        noisy = gym_drex.fit(demos, env_id="DrexTestNoisyPendulum-v0", config=tiny_config())
+    assert np.array_equal(noisy.predict(FIXED), fitted.predict(FIXED))
+    # ... while the report, which does read the env reward, sees the noise.
+    assert noisy.report["held_out"]["per_level"] != fitted.report["held_out"]["per_level"]
+
+
+@pytest.mark.parametrize("preset", ["improved", "drex"])
+@pytest.mark.parametrize("noise", ["epsilon", "gaussian", "ou"])
+def test_presets_and_noise_types_run(demos, preset, noise):
+    knobs = {**tiny_config().to_dict(), **_preset_fields(preset), "noise": noise}
+    cfg = FitConfig.from_dict(knobs)
+    res = gym_drex.fit(demos, config=cfg)
+    assert res.reward is not None and len(res.reward.nets) == cfg.ensemble_size
+    assert np.all(np.isfinite(res.predict(FIXED)))
+    if cfg.output == "tanh":
+        assert np.all(np.abs(res.predict(FIXED * 100)) <= 1)
+
+
+def _preset_fields(preset):
+    """The knobs that define a preset win over tiny_config's copies of the defaults."""
+    return {k: v for k, v in FitConfig.preset(preset).to_dict().items()
+            if k in ("gamma", "eta", "clip", "fixed_horizon", "ensemble_size",
+                     "normalize_input", "output")}  # fmt: skip
+
+
+def test_existing_output_refused_without_force(demos, fitted):
+    before = (fitted.out_dir / "model.onnx").read_bytes()
+    with pytest.raises(FileExistsError, match="force"):
+        gym_drex.fit(demos, config=tiny_config(), out_dir=fitted.out_dir)
+    assert (fitted.out_dir / "model.onnx").read_bytes() == before
+
+
+def test_force_replaces(demos, tmp_path):
+    out = tmp_path / "m"
+    out.mkdir()
+    (out / "stale.txt").write_text("old")
+    gym_drex.fit(demos, config=tiny_config(), out_dir=out, force=True)
+    assert not (out / "stale.txt").exists() and (out / "model.onnx").exists()
+
+
+def test_interrupted_fit_leaves_nothing(demos, tmp_path, monkeypatch):
+    def interrupt(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pipeline, "train_reward", interrupt)
+    out = tmp_path / "model"
+    with pytest.raises(KeyboardInterrupt):
+        gym_drex.fit(demos, config=tiny_config(), out_dir=out)
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []  # no temporary folder left either
+
+
+def test_interrupt_while_writing_leaves_nothing(demos, tmp_path, monkeypatch):
+    def interrupt(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pipeline, "plot_report", interrupt)  # after model.onnx is written
+    out = tmp_path / "model"
+    with pytest.raises(KeyboardInterrupt):
+        gym_drex.fit(demos, config=tiny_config(), out_dir=out)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_demos_that_do_not_fit_the_env(demos):
+    with pytest.raises(ValueError, match="3 columns, but Hopper-v5 observations have 11"):
+        gym_drex.fit(demos, env_id="Hopper-v5", config=tiny_config())
+
+
+def test_fit_from_a_file_and_module_env_id(demos, tmp_path):
+    path = tmp_path / "demos.npz"
+    demos.save(path)
+    with pytest.warns(UserWarning, match="env_id"):
+        res = gym_drex.fit(path, env_id="drex_test_envs:DrexTestNoisyPendulum-v0",
+                           config=tiny_config())  # fmt: skip
+    assert res.card["id"] == "DREX-DrexTestNoisyPendulum-v0"
+    assert res.card["env_id"] == "drex_test_envs:DrexTestNoisyPendulum-v0"
+
+
+def test_default_model_id():
+    assert pipeline.default_model_id("HalfCheetah-v5") == "DREX-HalfCheetah-v0"
+    assert pipeline.default_model_id("pkg.mod:ns/Thing-v12") == "DREX-Thing-v0"
+
+
+def test_cli_fit_end_to_end(demos, tmp_path):
+    """`gym-drex fit` as a user runs it, with a custom env module, in a subprocess."""
+    path = tmp_path / "demos.npz"
+    demos.save(path)
+    out = tmp_path / "cli-model"
+    cfg = tiny_config()
+    cmd = [sys.executable, "-m", "gym_drex", "fit", str(path), "-o", str(out),
+           "--env", "DrexTestNoisyPendulum-v0", "--env-module", "drex_test_envs",
+           "--noise", "gaussian", "--seed", "2", "--noise-levels", str(cfg.noise_levels),
+           "--rollouts-per-level", "3", "--eval-rollouts-per-level", "1", "--horizon", "60",
+           "--snippet-length", "20", "--n-pairs", "200", "--n-val-pairs", "50",
+           "--reward-hidden", "32,32", "--bc-hidden", "32,32", "--bc-max-epochs", "20",
+           "--reward-max-epochs", "2"]  # fmt: skip
+    env = {"PYTHONPATH": str(Path(__file__).parent), "PATH": "/usr/bin:/bin"}
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "pair accuracy" in proc.stdout and str(out) in proc.stdout
+    card = json.loads((out / "card.json").read_text())
+    assert card["fit_config"]["noise"] == "gaussian" and card["seed"] == 2
+    assert card["env_id"] == "DrexTestNoisyPendulum-v0"
+    assert "gym-drex fit" in card["command"]
+    again = subprocess.run(cmd + ["--quiet"], capture_output=True, text=True, env=env, timeout=120)
+    assert again.returncode == 1 and "--force" in again.stderr and again.stdout == ""
