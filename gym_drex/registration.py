@@ -92,7 +92,14 @@ def make_registered_env(*, base_env_id: str, reward_model: Any, **env_kwargs: An
     if _base_max_episode_steps(base_env_id) is not None:
         env_kwargs.setdefault("max_episode_steps", -1)  # the outer make adds the limit
     env_kwargs.setdefault("disable_env_checker", True)  # the outer make checks the result
-    return make_env(base_env_id, reward_model, **env_kwargs)
+    env = make_env(base_env_id, reward_model, **env_kwargs)
+    # gym.make replaces the unwrapped spec with the DREX one after this returns; drop
+    # any spec a wrapper cached meanwhile so `env.spec` reports the DREX id.
+    inner = env
+    while isinstance(inner, gym.Wrapper):
+        inner._cached_spec = None
+        inner = inner.env
+    return env
 
 
 def make_registered_vector_env(

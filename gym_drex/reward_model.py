@@ -390,7 +390,9 @@ class RewardModel:
 
 
 def _env_name(env: Any) -> str:
-    spec = getattr(env, "spec", None)
+    # The unwrapped spec: reading a wrapper's `spec` would cache it before gym.make
+    # sets the final one.
+    spec = getattr(getattr(env, "unwrapped", env), "spec", None)
     if spec is not None and getattr(spec, "id", None):
         return f"env {spec.id!r}"
     return f"env {type(getattr(env, 'unwrapped', env)).__name__}"
