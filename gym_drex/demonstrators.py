@@ -405,10 +405,12 @@ def save_policy(model: Any, path: str | os.PathLike) -> Path:
         PosixPath('benchmarks/demos/hopper_policy.zip')
     """
     from gym_drex._format import atomic_write
+    from gym_drex.demos import _default_permissions
 
     p = Path(path)
     with atomic_write(p, "wb") as f:
         model.save(f)
+    _default_permissions(p)
     return p
 
 
@@ -494,6 +496,10 @@ def from_minari(
             )
         env_id = spec.id
     env_kwargs = _jsonable(dict(spec.kwargs), "env_spec.kwargs") if spec is not None else {}
+    if spec is not None and spec.id in gym.registry and spec.id == env_id:
+        # keep a time limit the dataset was collected with, if it is not the id's own
+        if spec.max_episode_steps != gym.registry[spec.id].max_episode_steps:
+            env_kwargs.setdefault("max_episode_steps", spec.max_episode_steps)
     obs_space = dataset.observation_space
     if n_episodes is not None and n_episodes < 1:
         raise ValueError(f"`n_episodes` should be at least 1. Received {n_episodes}")

@@ -802,6 +802,7 @@ class Demonstrations:
                 arrays[key] = np.array(json.dumps(getattr(self, key), sort_keys=True))
         with atomic_write(path, "wb") as f:
             np.savez_compressed(f, **arrays)
+        _default_permissions(path)
 
     @classmethod
     def from_episodes(
@@ -891,6 +892,13 @@ class Demonstrations:
             env_id=env_id,
             **fields,
         )
+
+
+def _default_permissions(path: str | os.PathLike) -> None:
+    """Give a file written through a temporary file the usual ``0o666 & ~umask`` mode."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, 0o666 & ~umask)
 
 
 def _is_flat_box(space: spaces.Space) -> bool:

@@ -36,7 +36,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         >>> p = add_parser(sub)
         >>> args = p.parse_args(["Pendulum-v1", "-o", "d.npz", "--train-timesteps", "100"])
         >>> args.train_timesteps, args.episodes, args.func is run
-        (100, 5, True)
+        (100, None, True)
     """
     p = subparsers.add_parser(
         "demos",
@@ -224,7 +224,8 @@ def _run(args: argparse.Namespace, demonstrators) -> int:  # noqa: ANN001
         else ""
     )
     say(
-        f"wrote {args.output}: {demos.env_id}, {demos.n_episodes} episodes, "
+        f"wrote {args.output}: {demos.env_id}, {demos.n_episodes} "
+        f"episode{'s' if demos.n_episodes != 1 else ''}, "
         f"{demos.n_steps} steps{ret}"
     )
     return 0
