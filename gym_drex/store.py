@@ -16,19 +16,24 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from gym_drex._format import CARD_FILENAME, MODEL_FILENAME
+from gym_drex._format import CARD_FILENAME, FORMAT_VERSION, MODEL_FILENAME, atomic_dir
 
 __all__ = [
     "ModelEntry",
+    "ModelNotFound",
     "home_dir",
     "bundled_models_dir",
     "user_models_dir",
     "find_models",
+    "get_model",
+    "install",
+    "remove",
     "sha256_file",
 ]
 
@@ -110,6 +115,18 @@ class ModelEntry:
         """Path of the folder's ``model.onnx``."""
         return self.path / MODEL_FILENAME
 
+    @property
+    def correlation(self) -> float | None:
+        """Held-out correlation of learned vs true return (``metrics.pearson``), if any."""
+        metrics = self.card.get("metrics") or {}
+        value = metrics.get("pearson", metrics.get("spearman"))
+        return float(value) if isinstance(value, (int, float)) else None
+
+    @property
+    def size(self) -> int:
+        """Bytes of all files in the folder."""
+        return sum(p.stat().st_size for p in self.path.rglob("*") if p.is_file())
+
 
 def _read_entry(folder: Path, source: str) -> ModelEntry | None:
     card_path = folder / CARD_FILENAME
@@ -183,3 +200,333 @@ def sha256_file(path: str | os.PathLike) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+class ModelNotFound(KeyError):
+    """No model in the store has the id asked for."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
+def get_model(model_id: str) -> ModelEntry:
+    """The store entry of ``model_id`` (a user model shadows a bundled one).
+
+    Example:
+        >>> get_model("DREX-NoSuchThing-v0")
+        Traceback (most recent call last):
+        ...
+        gym_drex.store.ModelNotFound: No model `DREX-NoSuchThing-v0` in the store...
+
+    Raises:
+        ModelNotFound: naming the closest id when there is one.
+    """
+    import difflib
+
+    entries = find_models()
+    for entry in reversed(entries):  # user models come last and win
+        if entry.id == model_id:
+            return entry
+    ids = sorted({e.id for e in entries})
+    close = difflib.get_close_matches(model_id, ids, n=1)
+    hint = f" Did you mean: `{close[0]}`?" if close else f" Installed: {ids}"
+    raise ModelNotFound(f"No model `{model_id}` in the store ({user_models_dir()}).{hint}")
+
+
+# ------------------------------------------------------------------ install
+_ARCHIVE_SUFFIXES = (".zip", ".tar.gz", ".tgz", ".tar")
+
+
+def _check_member(name: str, archive: Path) -> None:
+    pure = Path(name)
+    if name.startswith(("/", "\\")) or pure.is_absolute() or (len(name) > 1 and name[1] == ":"):
+        raise ValueError(
+            f"Archive {str(archive)!r} should hold only relative paths. Member {name!r} is "
+            f"absolute; refusing to extract it"
+        )
+    if ".." in pure.parts or ".." in Path(name.replace("\\", "/")).parts:
+        raise ValueError(
+            f"Archive {str(archive)!r} should hold no '..' in member paths. Member {name!r} "
+            f"would land outside the target; refusing to extract it"
+        )
+
+
+def _extract(archive: Path, dest: Path) -> None:
+    """Extract after checking every member: relative paths, no '..', no links."""
+    import tarfile
+    import zipfile
+
+    name = archive.name.lower()
+    if name.endswith(".zip"):
+        with zipfile.ZipFile(archive) as zf:
+            for info in zf.infolist():
+                _check_member(info.filename, archive)
+                if (info.external_attr >> 16) & 0o170000 == 0o120000:
+                    raise ValueError(
+                        f"Archive {str(archive)!r} should hold only files and folders. "
+                        f"Member {info.filename!r} is a symbolic link"
+                    )
+            zf.extractall(dest)
+        return
+    with tarfile.open(archive) as tf:
+        members = tf.getmembers()
+        for m in members:
+            _check_member(m.name, archive)
+            if not (m.isfile() or m.isdir()):
+                raise ValueError(
+                    f"Archive {str(archive)!r} should hold only files and folders. Member "
+                    f"{m.name!r} is a {'link' if m.issym() or m.islnk() else 'special file'}"
+                )
+        for m in members:  # checked above; extract by hand so nothing else is honoured
+            target = dest / m.name
+            if m.isdir():
+                target.mkdir(parents=True, exist_ok=True)
+                continue
+            target.parent.mkdir(parents=True, exist_ok=True)
+            src = tf.extractfile(m)
+            assert src is not None
+            with src, open(target, "wb") as out:
+                shutil.copyfileobj(src, out)
+
+
+def _model_root(folder: Path, source: Path) -> Path:
+    """The folder holding model.onnx: ``folder`` itself or its single sub-folder."""
+    if (folder / MODEL_FILENAME).is_file():
+        return folder
+    subs = [p for p in folder.iterdir() if not p.name.startswith((".", "__MACOSX"))]
+    if len(subs) == 1 and subs[0].is_dir() and (subs[0] / MODEL_FILENAME).is_file():
+        return subs[0]
+    raise FileNotFoundError(
+        f"`source` {str(source)!r} should hold {MODEL_FILENAME} and {CARD_FILENAME} at its top "
+        f"level or in one folder. Found {sorted(p.name for p in subs)}"
+    )
+
+
+def _card_for_bare_onnx(onnx_path: Path, env_id: str | None, model_id: str | None) -> dict:
+    from gym_drex.reward_model import RewardModel
+
+    model = RewardModel.load(onnx_path)
+    env_id = env_id or model.env_id
+    if not env_id:
+        raise ValueError(
+            f"`--env` should name the Gymnasium env of {str(onnx_path)!r}: the file records "
+            f"none. Received None"
+        )
+    model_id = model_id or model.id or _default_id(env_id)
+    from gym_drex import __version__
+
+    return {
+        "schema_version": FORMAT_VERSION,
+        "id": model_id,
+        "env_id": env_id,
+        "env_kwargs": model.env_kwargs,
+        "obs_space": model.obs_space,
+        "act_space": model.act_space,
+        "uses_action": model.uses_action,
+        "fit_config": None,
+        "seed": None,
+        "metrics": {},
+        "sha256": sha256_file(onnx_path),
+        "gym_drex_version": model.metadata.get("gym_drex.version", __version__),
+        "installed_from": onnx_path.name,
+    }
+
+
+def _default_id(env_id: str) -> str:
+    from gymnasium.envs.registration import parse_env_id
+
+    _, name, _ = parse_env_id(env_id.split(":")[-1])
+    return f"DREX-{name}-v0"
+
+
+def _verify(folder: Path, source: Path) -> dict:
+    """Check the card, the sha256, that the model loads and that its env fits it."""
+    import gymnasium as gym
+    from gymnasium.envs.registration import parse_env_id
+
+    from gym_drex.reward_model import RewardModel
+
+    card_path = folder / CARD_FILENAME
+    if not card_path.is_file():
+        raise FileNotFoundError(
+            f"`source` {str(source)!r} should hold {CARD_FILENAME} next to {MODEL_FILENAME} "
+            f"(or pass a bare .onnx file with --env)"
+        )
+    entry = _read_entry(folder, "user")
+    if entry is None:
+        raise ValueError(f"{CARD_FILENAME} of {str(source)!r} is unreadable (see the warning)")
+    card = entry.card
+    try:
+        ns, _, version = parse_env_id(entry.id)
+    except gym.error.Error as e:
+        raise ValueError(f"`id` in {CARD_FILENAME} should be a Gymnasium id: {e}") from None
+    if version is None or ns is not None:
+        raise ValueError(
+            f"`id` in {CARD_FILENAME} should look like 'DREX-<Env>-v<k>', with a version and "
+            f"no namespace. Received {entry.id!r}"
+        )
+    want = card.get("sha256")
+    if not isinstance(want, str) or len(want) != 64:
+        raise ValueError(
+            f"`sha256` in {CARD_FILENAME} of {str(source)!r} should be the 64-hex-digit sha256 "
+            f"of {MODEL_FILENAME}. Received {want!r}"
+        )
+    model = RewardModel.load(folder)  # checks the sha256, the metadata and finite output
+    try:
+        env = gym.make(entry.env_id, **entry.env_kwargs)
+    except gym.error.Error as e:
+        raise ValueError(
+            f"`env_id` {entry.env_id!r} in {CARD_FILENAME} of {str(source)!r} cannot be made: {e}"
+        ) from None
+    try:
+        model.check_spaces(env)
+    finally:
+        env.close()
+    return card
+
+
+def install(
+    source: str | os.PathLike,
+    *,
+    env_id: str | None = None,
+    model_id: str | None = None,
+    force: bool = False,
+) -> ModelEntry:
+    """Verify a model and copy it into the user store; it registers on next import.
+
+    Args:
+        source: a model folder, a ``.zip`` / ``.tar.gz`` of one, or a bare ``.onnx``.
+        env_id: the base env of a bare ``.onnx`` (default: its metadata's ``env_id``).
+        model_id: the id for a bare ``.onnx`` (default: its metadata's, else
+            ``DREX-<Env>-v0``).
+        force: replace a model with the same id (a user model) or shadow it (bundled).
+
+    Returns:
+        The installed entry. The id is also registered in this process right away.
+
+    Example:
+        >>> import os, tempfile, pathlib
+        >>> from gym_drex.testing import write_model_folder
+        >>> os.environ["GYM_DREX_HOME"] = tempfile.mkdtemp()
+        >>> src = write_model_folder(pathlib.Path(tempfile.mkdtemp()) / "m",
+        ...                          model_id="DREX-DocCheetah-v0")
+        >>> install(src).id
+        'DREX-DocCheetah-v0'
+        >>> remove("DREX-DocCheetah-v0").name
+        'DREX-DocCheetah-v0'
+        >>> del os.environ["GYM_DREX_HOME"]
+
+    Raises:
+        FileNotFoundError: if ``source`` or its model.onnx / card.json is missing.
+        FileExistsError: if the id is taken and ``force`` is false.
+        ValueError: if verification fails (sha256, loading, spaces, unsafe archive).
+    """
+    import tempfile
+
+    source = Path(source).expanduser()
+    if not source.exists():
+        raise FileNotFoundError(
+            f"`source` should be a model folder, a .zip/.tar.gz of one or a .onnx file. "
+            f"{str(source)!r} does not exist"
+        )
+    lower = source.name.lower()
+    with tempfile.TemporaryDirectory(prefix="gym-drex-install-") as tmp:
+        staging = Path(tmp) / "model"
+        if source.is_dir():
+            folder = source
+        elif lower.endswith(_ARCHIVE_SUFFIXES):
+            staging.mkdir()
+            _extract(source, staging)
+            folder = _model_root(staging, source)
+        elif lower.endswith(".onnx"):
+            staging.mkdir()
+            shutil.copyfile(source, staging / MODEL_FILENAME)
+            card = _card_for_bare_onnx(staging / MODEL_FILENAME, env_id, model_id)
+            text = json.dumps(card, indent=2) + "\n"
+            (staging / CARD_FILENAME).write_text(text, encoding="utf-8")
+            folder = staging
+        else:
+            raise ValueError(
+                f"`source` should be a model folder, a .zip, .tar.gz or .onnx file. "
+                f"Received {str(source)!r}"
+            )
+        if source.is_dir():
+            folder = _model_root(folder, source)
+        card = _verify(folder, source)
+        new_id = card["id"]
+        clashes = [e for e in find_models() if e.id == new_id]
+        if clashes and not force:
+            where = ", ".join(f"{e.source} {str(e.path)!r}" for e in clashes)
+            raise FileExistsError(
+                f"Model id `{new_id}` is already installed ({where}); pass force=True "
+                f"(--force) to replace it"
+            )
+        _check_foreign_id(new_id)
+        dest = user_models_dir() / new_id
+        if dest.exists() and not force and all(e.path != dest for e in clashes):
+            raise FileExistsError(
+                f"{str(dest)!r} already exists; pass force=True (--force) to replace it"
+            )
+        with atomic_dir(dest, force=True) as out:
+            for path in sorted(folder.rglob("*")):
+                rel = path.relative_to(folder)
+                if path.is_symlink() or rel.parts[0].startswith("."):
+                    continue
+                if path.is_dir():
+                    (out / rel).mkdir(parents=True, exist_ok=True)
+                elif path.is_file():
+                    (out / rel).parent.mkdir(parents=True, exist_ok=True)
+                    shutil.copyfile(path, out / rel)
+        for e in clashes:  # a forced install replaces user models under other names
+            if e.source == "user" and e.path != dest:
+                shutil.rmtree(e.path)
+    from gym_drex.registration import register_models
+
+    register_models()
+    entry = _read_entry(dest, "user")
+    assert entry is not None
+    return entry
+
+
+def _check_foreign_id(model_id: str) -> None:
+    import gymnasium as gym
+
+    spec = gym.registry.get(model_id)
+    if spec is not None and spec.entry_point != "gym_drex.registration:make_registered_env":
+        raise FileExistsError(
+            f"Model id `{model_id}` is registered by another package ({spec.entry_point}); "
+            f"choose another id"
+        )
+
+
+def remove(model_id: str) -> Path:
+    """Delete a user-installed model and unregister its id; return the deleted folder.
+
+    Bundled models are never deleted.
+
+    Example:
+        >>> remove("DREX-NoSuchThing-v0")
+        Traceback (most recent call last):
+        ...
+        gym_drex.store.ModelNotFound: No model `DREX-NoSuchThing-v0` in the store...
+
+    Raises:
+        ModelNotFound: if no user model has this id.
+        ValueError: if the id belongs to a bundled model only.
+    """
+    import gymnasium as gym
+
+    entry = get_model(model_id)
+    if entry.source != "user":
+        raise ValueError(
+            f"`{model_id}` is bundled with gym-drex ({str(entry.path)!r}); only user models "
+            f"can be removed"
+        )
+    shutil.rmtree(entry.path)
+    spec = gym.registry.get(model_id)
+    if spec is not None and spec.kwargs.get("reward_model") == str(entry.path):
+        del gym.registry[model_id]
+        from gym_drex.registration import register_models
+
+        register_models()  # a bundled model of the same id comes back
+    return entry.path
