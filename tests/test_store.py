@@ -1,0 +1,224 @@
+"""Tests of gym_drex/store.py and the ``gym-drex models`` verb."""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import json
+import tarfile
+import zipfile
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from gym_drex import store
+from gym_drex.cli import main
+from gym_drex.testing import make_linear_model, write_model_folder
+
+ID = "DREX-TestStore-v0"
+
+
+@pytest.fixture
+def src(tmp_path):
+    """A model folder outside the store, with a small extra file."""
+    folder = write_model_folder(tmp_path / "src" / "cheetah", model_id=ID)
+    (folder / "README.txt").write_text("rebuild: gym-drex fit ...")
+    return folder
+
+
+def _zip(folder, path, prefix="cheetah/"):
+    with zipfile.ZipFile(path, "w") as zf:
+        for f in folder.iterdir():
+            zf.write(f, prefix + f.name)
+    return path
+
+
+def _tar(folder, path, prefix="cheetah/"):
+    with tarfile.open(path, "w:gz") as tf:
+        for f in folder.iterdir():
+            tf.add(f, prefix + f.name)
+    return path
+
+
+def test_dirs(monkeypatch, tmp_path):
+    monkeypatch.setenv("GYM_DREX_HOME", str(tmp_path / "h"))
+    assert store.user_models_dir() == tmp_path / "h" / "models"
+    monkeypatch.delenv("GYM_DREX_HOME")
+    assert "gym-drex" in str(store.home_dir())
+    assert store.bundled_models_dir().name == "models"
+    with pytest.raises(ValueError, match=r"`source` should be 'bundled', 'user' or None"):
+        store.find_models("mine")
+
+
+@pytest.mark.parametrize("kind", ["folder", "zip", "tar.gz", "flat-zip"])
+def test_install_kinds(model_store, src, tmp_path, kind):
+    source = {
+        "folder": lambda: src,
+        "zip": lambda: _zip(src, tmp_path / "m.zip"),
+        "tar.gz": lambda: _tar(src, tmp_path / "m.tar.gz"),
+        "flat-zip": lambda: _zip(src, tmp_path / "flat.zip", prefix=""),
+    }[kind]()
+    entry = store.install(source)
+    model_store.registered.append(ID)
+    assert (entry.id, entry.env_id, entry.source) == (ID, "HalfCheetah-v5", "user")
+    assert entry.path == model_store.models_dir / ID
+    assert sorted(p.name for p in entry.path.iterdir()) == ["README.txt", "card.json", "model.onnx"]
+    assert entry.correlation == 0.8 and entry.size > 0
+    assert gym.spec(ID).kwargs["reward_model"] == str(entry.path)  # registered right away
+    assert [e.id for e in store.find_models("user")] == [ID]
+    assert store.get_model(ID).path == entry.path
+
+
+def test_install_bare_onnx(model_store, tmp_path):
+    onnx = make_linear_model(tmp_path / "r.onnx", env_id=None, obs_dim=17)
+    with pytest.raises(ValueError, match=r"`--env` should name the Gymnasium env"):
+        store.install(onnx)
+    entry = store.install(onnx, env_id="HalfCheetah-v5")
+    model_store.registered.append(entry.id)
+    assert entry.id == "DREX-Model-v0"  # from the file's metadata
+    assert entry.card["sha256"] == store.sha256_file(entry.model_path)
+    other = store.install(onnx, env_id="HalfCheetah-v5", model_id="DREX-TestBare-v2")
+    model_store.registered.append(other.id)
+    assert gym.make(other.id).spec.id == "DREX-TestBare-v2"
+
+
+def test_install_refuses_clash_unless_forced(model_store, src):
+    store.install(src)
+    model_store.registered.append(ID)
+    with pytest.raises(FileExistsError, match=r"`DREX-TestStore-v0` is already installed"):
+        store.install(src)
+    assert store.install(src, force=True).id == ID
+
+
+def test_install_refuses_foreign_id(model_store, tmp_path):
+    folder = write_model_folder(tmp_path / "x", model_id="Hopper-v5", env_id="Hopper-v5",
+                                obs_dim=11)
+    with pytest.raises(FileExistsError, match=r"registered by another package"):
+        store.install(folder)
+    assert store.find_models("user") == []
+
+
+def _edit_card(folder, **changes):
+    card = json.loads((folder / "card.json").read_text())
+    card.update(changes)
+    (folder / "card.json").write_text(json.dumps(card))
+
+
+@pytest.mark.parametrize(
+    "changes, error, match",
+    [
+        ({"sha256": "f" * 64}, ValueError, r"`sha256` in .* should match model\.onnx"),
+        ({"sha256": None}, ValueError, r"`sha256` in card\.json .* 64-hex-digit"),
+        ({"env_id": "Hopper-v5"}, ValueError, r"expects observations .*'Hopper-v5'"),
+        ({"env_id": "NoSuchEnv-v0"}, ValueError, r"`env_id` 'NoSuchEnv-v0' .* cannot be made"),
+        ({"id": "DREX-NoVersion"}, ValueError, r"should look like 'DREX-<Env>-v<k>'"),
+        ({"id": 5}, ValueError, r"unreadable"),
+    ],
+)
+def test_install_verifies_before_copying(model_store, src, changes, error, match):
+    _edit_card(src, **changes)
+    with pytest.warns(UserWarning) if changes.get("id") == 5 else contextlib.nullcontext():
+        with pytest.raises(error, match=match):
+            store.install(src)
+    assert not any(model_store.models_dir.iterdir())  # nothing half-installed
+
+
+def test_install_rejects_missing_parts(model_store, tmp_path, src):
+    with pytest.raises(FileNotFoundError, match=r"does not exist"):
+        store.install(tmp_path / "nope")
+    (src / "card.json").unlink()
+    with pytest.raises(FileNotFoundError, match=r"should hold card\.json next to model\.onnx"):
+        store.install(src)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(FileNotFoundError, match=r"should hold model\.onnx and card\.json"):
+        store.install(empty)
+    (tmp_path / "notes.txt").write_text("x")
+    with pytest.raises(ValueError, match=r"should be a model folder, a \.zip, \.tar\.gz or"):
+        store.install(tmp_path / "notes.txt")
+
+
+@pytest.mark.parametrize("name", ["/etc/evil", "../evil", "cheetah/../../evil"])
+def test_archive_path_traversal_rejected(model_store, tmp_path, name):
+    bad_zip = tmp_path / "bad.zip"
+    with zipfile.ZipFile(bad_zip, "w") as zf:
+        zf.writestr(name, "x")
+    with pytest.raises(ValueError, match=r"(absolute|'\.\.')"):
+        store.install(bad_zip)
+    bad_tar = tmp_path / "bad.tar.gz"
+    with tarfile.open(bad_tar, "w:gz") as tf:
+        info = tarfile.TarInfo(name)
+        info.size = 1
+        tf.addfile(info, io.BytesIO(b"x"))
+    with pytest.raises(ValueError, match=r"(absolute|'\.\.')"):
+        store.install(bad_tar)
+    assert not (tmp_path / "evil").exists() and not any(model_store.models_dir.iterdir())
+
+
+def test_archive_links_rejected(model_store, tmp_path):
+    bad = tmp_path / "link.tar.gz"
+    with tarfile.open(bad, "w:gz") as tf:
+        info = tarfile.TarInfo("cheetah/model.onnx")
+        info.type = tarfile.SYMTYPE
+        info.linkname = "/etc/passwd"
+        tf.addfile(info)
+    with pytest.raises(ValueError, match=r"should hold only files and folders.*link"):
+        store.install(bad)
+
+
+def test_remove(model_store, src, monkeypatch, tmp_path):
+    store.install(src)
+    model_store.registered.append(ID)
+    assert store.remove(ID) == model_store.models_dir / ID
+    assert ID not in gym.registry and not (model_store.models_dir / ID).exists()
+    store.install(src)
+    with pytest.raises(store.ModelNotFound, match=r"No model `DREX-TestStoree-v0`.*Did you"):
+        store.remove("DREX-TestStoree-v0")
+    bundled = tmp_path / "bundled"
+    write_model_folder(bundled / "b", model_id="DREX-TestBundled-v0")
+    monkeypatch.setattr(store, "bundled_models_dir", lambda: bundled)
+    with pytest.raises(ValueError, match=r"is bundled with gym-drex.*only user models"):
+        store.remove("DREX-TestBundled-v0")
+    assert (bundled / "b").exists()
+
+
+def test_cli(model_store, src, capsys):
+    assert main(["models", "list"]) == 0
+    assert "No models installed" in capsys.readouterr().out
+    assert main(["models", "install", str(src)]) == 0
+    model_store.registered.append(ID)
+    assert f'gym.make("gym_drex:{ID}")' in capsys.readouterr().out
+    assert main(["models", "list"]) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert table[0].split() == ["ID", "ENV", "SOURCE", "CORR", "SIZE"]
+    assert table[1].split()[:4] == [ID, "HalfCheetah-v5", "user", "0.800"]
+    assert main(["models", "list", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["source"] == "user"
+    assert main(["models", "info", ID]) == 0
+    assert json.loads(capsys.readouterr().out)["metrics"]["pearson"] == 0.8
+    assert main(["models", "install", str(src)]) == 1
+    assert "already installed" in capsys.readouterr().err
+    assert main(["models", "info", "DREX-Nope-v0"]) == 1
+    assert "No model `DREX-Nope-v0`" in capsys.readouterr().err
+    assert main(["models", "remove", ID]) == 0
+    assert main(["models", "remove", ID]) == 1
+
+
+def test_cli_models_imports_no_torch(model_store, python):
+    import subprocess
+
+    code = (
+        "import sys; from gym_drex.cli import main; main(['models', 'list']); "
+        "assert 'torch' not in sys.modules, 'torch imported'"
+    )
+    out = subprocess.run([python, "-c", code], env=model_store.env, capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+
+
+def test_sha256_file(tmp_path):
+    p = tmp_path / "x"
+    p.write_bytes(np.arange(10, dtype=np.uint8).tobytes())
+    assert store.sha256_file(p) == hashlib.sha256(bytes(range(10))).hexdigest()
