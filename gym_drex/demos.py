@@ -541,6 +541,8 @@ class Demonstrations:
         fields = _validate_fields(self._fields(), "<memory>")
         for key, value in fields.items():
             object.__setattr__(self, key, value)
+        # first action row of each episode (its first observation row is that + i)
+        object.__setattr__(self, "_starts", np.concatenate([[0], np.cumsum(self.lengths)[:-1]]))
 
     def _fields(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
@@ -597,8 +599,7 @@ class Demonstrations:
         """
         if self.rews is None:
             return None
-        starts = np.concatenate([[0], np.cumsum(self.lengths)[:-1]])
-        return np.add.reduceat(self.rews.astype(np.float64), starts)
+        return np.add.reduceat(self.rews.astype(np.float64), self._starts)
 
     # -- access ------------------------------------------------------------------
     def episode(self, i: int) -> tuple[np.ndarray, np.ndarray]:
@@ -620,7 +621,7 @@ class Demonstrations:
         if not -n <= i < n:
             raise IndexError(f"`i` should be in [{-n}, {n - 1}]. Received {i}")
         i %= n
-        a0 = int(self.lengths[:i].sum())
+        a0 = int(self._starts[i])
         t = int(self.lengths[i])
         o0 = a0 + i
         return self.obs[o0 : o0 + t + 1], self.acts[a0 : a0 + t]
@@ -694,6 +695,9 @@ class Demonstrations:
             DemonstrationsError: on the first inconsistency found.
         """
         _validate_fields(self._fields(), source)
+        self._check_against(env, min_length, source)
+
+    def _check_against(self, env: Any, min_length: int | None, source: str) -> None:
         if min_length is not None:
             if min_length < 1:
                 raise ValueError(f"`min_length` should be at least 1. Received {min_length}")
@@ -770,7 +774,7 @@ class Demonstrations:
         where = path.name
         fields = _validate_fields(_parse_raw(_read_npz(path), where), where)
         demos = cls(**fields)
-        demos.validate(env, min_length=min_length, source=where)
+        demos._check_against(env, min_length, where)  # fields were checked just above
         return demos
 
     def save(self, path: str | os.PathLike) -> None:
@@ -862,6 +866,15 @@ class Demonstrations:
                 )
             if isinstance(space, spaces.Space) and not _is_flat_box(space):
                 o = flatten_batch(space, ep["obs"])
+            elif isinstance(ep["obs"], Mapping) or (
+                isinstance(ep["obs"], list | tuple)
+                and ep["obs"]
+                and isinstance(ep["obs"][0], Mapping)
+            ):
+                raise DemonstrationsError(
+                    f"`obs` of {where} holds Dict observations; pass `obs_space` as the "
+                    f"gymnasium Dict space so they can be flattened"
+                )
             else:
                 o = _as_array("obs", ep["obs"], where)
             a = _as_array("acts", ep["acts"], where)

@@ -327,3 +327,15 @@ def test_from_minari_missing_is_clear(tmp_path, monkeypatch, capsys):
     assert rc == 1 and "is not in the local Minari datasets folder" in capsys.readouterr().err
     with pytest.raises(FileNotFoundError, match="is not a Minari dataset folder"):
         from_minari(tmp_path)
+
+
+def test_demos_side_does_not_import_torch():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, gym_drex.demos, gym_drex.demonstrators, gym_drex.commands.demos; "
+        "from gym_drex.cli import build_parser; build_parser(); "
+        "assert 'torch' not in sys.modules and 'stable_baselines3' not in sys.modules"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -432,6 +432,8 @@ def test_from_episodes_errors():
         Demonstrations.from_episodes("Pendulum-v1", [{"obs": np.zeros((2, 3)), "acts": [[0], [0]]}])
     with pytest.raises(DemonstrationsError, match=r"`observations` \(did you mean `obs`\?\)"):
         Demonstrations.from_episodes("Pendulum-v1", [{"observations": 0, "acts": 0}])
+    with pytest.raises(DemonstrationsError, match="holds Dict observations; pass `obs_space`"):
+        Demonstrations.from_episodes("D-v0", [{"obs": {"a": np.zeros((2, 1))}, "acts": [0]}])
     with pytest.raises(DemonstrationsError, match="`rews` is given for some episodes but not"):
         Demonstrations.from_episodes(
             "Pendulum-v1",
