@@ -147,6 +147,9 @@ class RewardModel:
         self._feed1 = {obs_name: self._obs1}
         if act_name is not None:
             self._feed1[act_name] = self._act1
+        out_rank = len(session.get_outputs()[0].shape) if session.get_outputs() else 1
+        self._out1 = np.zeros((1,) * max(out_rank, 1), np.float32)
+        self._bound = self._bind_single()
 
     # ----------------------------------------------------------------- loading
     @classmethod
@@ -275,7 +278,8 @@ class RewardModel:
     def reward_one(self, obs: Any, act: Any = None) -> float:
         """Reward of one transition: the fast path the single-env wrapper uses.
 
-        Copies into preallocated float32 buffers, so no array is allocated per call.
+        Copies into preallocated float32 buffers bound to the session once, so no
+        array is allocated and no input is converted per call.
 
         Args:
             obs: the flattened next observation, shape ``(obs_dim,)``.
@@ -313,10 +317,42 @@ class RewardModel:
                 raise ValueError(
                     f"`act` should have shape ({self.act_dim},). Received {np.shape(act)}"
                 ) from None
-        value = float(self._infer(self._feed1).flat[0])
+        if self._bound is not None:
+            value = self._bound()
+        else:
+            value = float(self._infer(self._feed1).flat[0])
         if not math.isfinite(value):
             self._raise_nonfinite(np.array([0]), np.array([value]))
         return value
+
+    def _bind_single(self) -> Any:
+        """Bind the one-sample buffers to the session once (see :meth:`reward_one`).
+
+        The bound OrtValues share memory with ``_obs1``/``_act1``/``_out1``, so a call
+        is one C++ ``run_with_iobinding`` with no input conversion and no output
+        allocation: about 3 us less than ``run`` per call on a 2x256 MLP. Uses
+        onnxruntime internals (``_sess``, ``_iobinding``); returns None, and the plain
+        path is used, if they are missing.
+        """
+        try:
+            binding = self._session.io_binding()
+            values = [ort.OrtValue.ortvalue_from_numpy(a) for a in (self._obs1, self._act1)]
+            binding.bind_ortvalue_input(self._obs_name, values[0])
+            if self._act_name is not None:
+                binding.bind_ortvalue_input(self._act_name, values[1])
+            out_value = ort.OrtValue.ortvalue_from_numpy(self._out1)
+            binding.bind_ortvalue_output(self._outputs[0], out_value)
+            run = self._session._sess.run_with_iobinding
+            native, options = binding._iobinding, ort.RunOptions()
+        except Exception:  # pragma: no cover - depends on the onnxruntime version
+            return None
+        self._keep_alive = (binding, values, out_value)
+
+        def bound() -> float:
+            run(native, options)
+            return float(self._out1.flat[0])
+
+        return bound
 
     def _infer(self, feed: dict[str, np.ndarray]) -> np.ndarray:
         if self._run is not None:

@@ -40,8 +40,12 @@ def _as_model(model: Any) -> RewardModel:
 def _flattener(space: spaces.Space):
     """One sample -> 1-D array; a view where the layout allows it."""
     if isinstance(space, spaces.Box):
-        return np.ravel
+        return _identity if len(space.shape) == 1 else np.ravel
     return partial(spaces.flatten, space)
+
+
+def _identity(x: Any) -> Any:
+    return x
 
 
 def _batch_flattener(space: spaces.Space, n: int):

@@ -136,12 +136,24 @@ def test_reward_one_rejects_bad_obs(make_onnx):
         model.reward_one(np.zeros(4))
 
 
-def test_slow_path_matches_fast_path(make_onnx):
-    model = RewardModel.load(make_onnx(obs_dim=3, weights=W3))
-    obs = np.random.default_rng(1).normal(size=(5, 3))
-    fast = model(obs)
-    model._run = None  # as if onnxruntime had no private `_sess`
-    np.testing.assert_array_equal(model(obs), fast)
+@pytest.mark.parametrize("act_dim", [0, 2])
+def test_slow_paths_match_fast_paths(make_onnx, act_dim):
+    model = RewardModel.load(make_onnx(obs_dim=3, act_dim=act_dim))
+    rng = np.random.default_rng(1)
+    obs, act = rng.normal(size=(5, 3)), rng.normal(size=(5, act_dim))
+    fast = model(obs, act)
+    assert model._bound is not None and model._run is not None
+    bound = [model.reward_one(o, a) for o, a in zip(obs, act, strict=True)]
+    np.testing.assert_allclose(bound, fast, rtol=1e-6)
+    model._run = model._bound = None  # as if onnxruntime had no private `_sess`
+    np.testing.assert_array_equal(model(obs, act), fast)
+    plain = [model.reward_one(o, a) for o, a in zip(obs, act, strict=True)]
+    np.testing.assert_array_equal(plain, bound)
+
+
+def test_bound_path_with_column_output(make_onnx):
+    model = RewardModel.load(make_onnx(obs_dim=3, weights=W3, batch_output=False))
+    assert model.reward_one(np.ones(3)) == pytest.approx(float(reference(np.ones((1, 3)))[0]))
 
 
 def test_pickles_by_path_for_multiprocessing(make_onnx):
