@@ -727,7 +727,7 @@ class Demonstrations:
         if getattr(env, "spec", None) is not None and env.spec.id != self.env_id.split(":")[-1]:
             warnings.warn(
                 f"`env_id` in {source} is {self.env_id!r}, but the env checked against is {name!r}",
-                stacklevel=3,
+                stacklevel=4,
             )
         obs_space, act_space = env.observation_space, env.action_space
         d = spaces.flatdim(obs_space)
