@@ -16,8 +16,9 @@ import json
 import math
 import os
 import warnings
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import onnxruntime as ort
@@ -142,14 +143,16 @@ class RewardModel:
         self.obs_space = obs_space
         self.act_space = act_space
         self._obs_name, self._act_name, self._outputs = obs_name, act_name, [out_name]
-        self._obs1 = np.zeros((1, obs_dim), np.float32)
-        self._act1 = np.zeros((1, max(act_dim, 1)), np.float32)
+        self._out_rank = max(len(session.get_outputs()[0].shape), 1)
+        self._batches: dict[int, _Bound] = {}  # batch size -> bound buffers
+        one = self._bind(1)
+        self._bound = one.run if one is not None else None
+        self._obs1 = one.obs if one is not None else np.zeros((1, obs_dim), np.float32)
+        self._act1 = one.act if one is not None else np.zeros((1, max(act_dim, 1)), np.float32)
+        self._out1 = one.out if one is not None else None
         self._feed1 = {obs_name: self._obs1}
         if act_name is not None:
             self._feed1[act_name] = self._act1
-        out_rank = len(session.get_outputs()[0].shape) if session.get_outputs() else 1
-        self._out1 = np.zeros((1,) * max(out_rank, 1), np.float32)
-        self._bound = self._bind_single()
 
     # ----------------------------------------------------------------- loading
     @classmethod
@@ -250,7 +253,7 @@ class RewardModel:
             raise ValueError(
                 f"`obs` should have shape (N, {self.obs_dim}). Received {obs.shape}{hint}"
             )
-        feed = {self._obs_name: np.ascontiguousarray(obs, dtype=np.float32)}
+        n = obs.shape[0]
         if self._act_name is not None:
             if act is None:
                 raise ValueError(
@@ -258,14 +261,25 @@ class RewardModel:
                     f"(act_dim {self.act_dim}). Received None"
                 )
             act = np.asarray(act)
-            if act.ndim != 2 or act.shape != (obs.shape[0], self.act_dim):
+            if act.ndim != 2 or act.shape != (n, self.act_dim):
                 raise ValueError(
-                    f"`act` should have shape ({obs.shape[0]}, {self.act_dim}) to match `obs`. "
+                    f"`act` should have shape ({n}, {self.act_dim}) to match `obs`. "
                     f"Received {act.shape}"
                 )
-            feed[self._act_name] = np.ascontiguousarray(act, dtype=np.float32)
-        out = self._infer(feed)
-        out = out.reshape(-1)
+        bound = self._batches.get(n)
+        if bound is None and 1 < n and len(self._batches) < _MAX_BOUND_BATCHES:
+            bound = self._bind(n)  # a vector env calls with the same n every step
+        if bound is not None and n > 1:
+            np.copyto(bound.obs, obs, casting="unsafe")
+            if self._act_name is not None:
+                np.copyto(bound.act, act, casting="unsafe")
+            bound.run()
+            out = bound.out.reshape(-1).copy()  # the buffer is reused by the next call
+        else:
+            feed = {self._obs_name: np.ascontiguousarray(obs, dtype=np.float32)}
+            if self._act_name is not None:
+                feed[self._act_name] = np.ascontiguousarray(act, dtype=np.float32)
+            out = self._infer(feed).reshape(-1)
         if out.shape[0] != obs.shape[0]:
             raise ValueError(
                 f"Reward model {str(self.path)!r} should return one reward per row: "
@@ -318,40 +332,38 @@ class RewardModel:
                     f"`act` should have shape ({self.act_dim},). Received {np.shape(act)}"
                 ) from None
         if self._bound is not None:
-            value = self._bound()
+            self._bound()
+            value = float(self._out1.flat[0])
         else:
             value = float(self._infer(self._feed1).flat[0])
         if not math.isfinite(value):
             self._raise_nonfinite(np.array([0]), np.array([value]))
         return value
 
-    def _bind_single(self) -> Any:
-        """Bind the one-sample buffers to the session once (see :meth:`reward_one`).
+    def _bind(self, n: int) -> _Bound | None:
+        """Bind float32 buffers for a batch of ``n`` to the session once.
 
-        The bound OrtValues share memory with ``_obs1``/``_act1``/``_out1``, so a call
-        is one C++ ``run_with_iobinding`` with no input conversion and no output
-        allocation: about 3 us less than ``run`` per call on a 2x256 MLP. Uses
-        onnxruntime internals (``_sess``, ``_iobinding``); returns None, and the plain
-        path is used, if they are missing.
+        The bound OrtValues share memory with the numpy buffers, so a call is one C++
+        ``run_with_iobinding``: no input conversion, no output allocation, about 3 us
+        less than ``run`` on a 2x256 MLP. Uses onnxruntime internals (``_sess``,
+        ``_iobinding``); returns None, and the plain path is used, if they are missing.
         """
+        obs = np.zeros((n, self.obs_dim), np.float32)
+        act = np.zeros((n, max(self.act_dim, 1)), np.float32)
+        out = np.zeros((n,) + (1,) * (self._out_rank - 1), np.float32)
         try:
             binding = self._session.io_binding()
-            values = [ort.OrtValue.ortvalue_from_numpy(a) for a in (self._obs1, self._act1)]
+            values = [ort.OrtValue.ortvalue_from_numpy(a) for a in (obs, act, out)]
             binding.bind_ortvalue_input(self._obs_name, values[0])
             if self._act_name is not None:
                 binding.bind_ortvalue_input(self._act_name, values[1])
-            out_value = ort.OrtValue.ortvalue_from_numpy(self._out1)
-            binding.bind_ortvalue_output(self._outputs[0], out_value)
+            binding.bind_ortvalue_output(self._outputs[0], values[2])
             run = self._session._sess.run_with_iobinding
             native, options = binding._iobinding, ort.RunOptions()
         except Exception:  # pragma: no cover - depends on the onnxruntime version
             return None
-        self._keep_alive = (binding, values, out_value)
-
-        def bound() -> float:
-            run(native, options)
-            return float(self._out1.flat[0])
-
+        bound = _Bound(obs, act, out, lambda: run(native, options), (binding, values))
+        self._batches[n] = bound
         return bound
 
     def _infer(self, feed: dict[str, np.ndarray]) -> np.ndarray:
@@ -423,6 +435,19 @@ class RewardModel:
             f"RewardModel({str(self.path)!r}, id={self.id!r}, env_id={self.env_id!r}, "
             f"obs_dim={self.obs_dim}, act_dim={self.act_dim})"
         )
+
+
+_MAX_BOUND_BATCHES = 4
+
+
+class _Bound(NamedTuple):
+    """Buffers bound to a session for one batch size, and the call that runs it."""
+
+    obs: np.ndarray
+    act: np.ndarray
+    out: np.ndarray
+    run: Callable[[], Any]
+    keep_alive: tuple
 
 
 def _env_name(env: Any) -> str:

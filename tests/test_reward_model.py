@@ -346,3 +346,15 @@ def test_no_warnings_for_good_model(make_onnx):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         RewardModel.load(make_onnx(obs_dim=3))
+
+
+def test_bound_batches_are_not_aliased_and_capped(make_onnx):
+    model = RewardModel.load(make_onnx(obs_dim=3, weights=W3))
+    rng = np.random.default_rng(2)
+    first = model(rng.normal(size=(8, 3)))
+    kept = first.copy()
+    for n in range(2, 9):  # more sizes than are bound; the rest take the plain path
+        obs = rng.integers(-3, 3, size=(n, 3))  # ints are cast like floats
+        np.testing.assert_allclose(model(obs), reference(obs), rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(first, kept)  # a later call did not overwrite it
+    assert len(model._batches) <= 5

@@ -236,3 +236,28 @@ def test_vector_async(cheetah_model):
         np.testing.assert_allclose(rewards, envs.reward_model(obs), rtol=1e-6)
     finally:
         envs.close()
+
+
+class GridEnv(gym.Env):
+    """A 2-D Box observation, to check flattening of a multi-dimensional Box."""
+
+    observation_space = spaces.Box(0, 1, (2, 2), np.float32)
+    action_space = spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.full((2, 2), 0.5, np.float32), {}
+
+    def step(self, action):
+        return np.array([[0, 1], [0.5, 0.25]], np.float32), 0.0, False, False, {}
+
+
+def test_multidimensional_box_is_flattened(make_onnx):
+    w = np.array([1.0, 2.0, 3.0, 4.0])
+    path = make_onnx(obs_dim=4, obs_space=GridEnv.observation_space, weights=w, tanh=False)
+    env = LearnedRewardWrapper(GridEnv(), path)
+    env.reset()
+    assert env.step(0)[1] == pytest.approx(2 + 1.5 + 1.0)
+    envs = LearnedRewardVectorWrapper(SyncVectorEnv([GridEnv, GridEnv]), path)
+    envs.reset()
+    np.testing.assert_allclose(envs.step(np.zeros(2, int))[1], [4.5, 4.5])

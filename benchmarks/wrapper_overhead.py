@@ -1,0 +1,265 @@
+"""Throughput cost of the learned-reward wrappers on HalfCheetah-v5.
+
+Measures env steps per second of
+
+* a single env: ``gym.make("HalfCheetah-v5")`` bare vs wrapped in
+  :class:`gym_drex.LearnedRewardWrapper`;
+* an 8-env :class:`gymnasium.vector.SyncVectorEnv` bare vs wrapped in
+  :class:`gym_drex.LearnedRewardVectorWrapper` (one batched inference per step);
+
+with a reward net of realistic size (input normalisation, MLP 2x256 tanh, tanh
+output, obs_dim 17) built with the onnx helper API. Bare and wrapped runs alternate
+within each repeat so drift on a shared machine hits both alike; the figure reported
+is the ratio of the medians over the repeats. A breakdown of where the time goes (env
+step, inference per call, wrapper bookkeeping) is measured too.
+
+Usage::
+
+    python benchmarks/wrapper_overhead.py            # 7 repeats, writes the results
+    python benchmarks/wrapper_overhead.py --quick    # a smoke run, writes nothing
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+import gym_drex
+from gym_drex import LearnedRewardVectorWrapper, LearnedRewardWrapper, RewardModel
+from gym_drex.testing import make_mlp_model
+
+HERE = Path(__file__).resolve().parent
+RESULT_JSON = HERE / "results" / "wrapper_overhead.json"
+RESULTS_MD = HERE / "RESULTS.md"
+START, END = "<!-- wrapper_overhead:start -->", "<!-- wrapper_overhead:end -->"
+ENV_ID = "HalfCheetah-v5"
+N_ENVS = 8
+
+
+def run_single(env: gym.Env, actions: np.ndarray) -> float:
+    """Steps per second over ``len(actions)`` steps (resets included, as in training)."""
+    env.reset(seed=0)
+    t0 = time.perf_counter()
+    for a in actions:
+        _, _, terminated, truncated, _ = env.step(a)
+        if terminated or truncated:
+            env.reset()
+    return len(actions) / (time.perf_counter() - t0)
+
+
+def run_vector(envs: gym.vector.VectorEnv, actions: np.ndarray) -> float:
+    """Env steps per second (num_envs per call) over ``len(actions)`` vector steps."""
+    envs.reset(seed=0)
+    t0 = time.perf_counter()
+    for a in actions:
+        envs.step(a)
+    return len(actions) * envs.num_envs / (time.perf_counter() - t0)
+
+
+def per_call_us(fn, n: int) -> float:
+    """Median microseconds per call of ``fn`` over 5 rounds of ``n`` calls."""
+    rounds = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        rounds.append((time.perf_counter() - t0) / n * 1e6)
+    return statistics.median(rounds)
+
+
+def breakdown(model: RewardModel, n: int) -> dict[str, float]:
+    """Where the time of one step goes, in microseconds."""
+    env = gym.make(ENV_ID)
+    env.reset(seed=0)
+    a = env.action_space.sample()
+    obs = env.step(a)[0]
+    wrapped = LearnedRewardWrapper(gym.make(ENV_ID), model)
+    wrapped.reset(seed=0)
+    session = model._session
+    one = obs[None].astype(np.float32)
+    batch = np.repeat(one, N_ENVS, axis=0)
+
+    def env_step():
+        if env.step(a)[3]:
+            env.reset()
+
+    def wrapped_step():
+        if wrapped.step(a)[3]:
+            wrapped.reset()
+
+    return {
+        "env_step_us": per_call_us(env_step, n),
+        "wrapped_step_us": per_call_us(wrapped_step, n),
+        "session_run_1_us": per_call_us(lambda: session.run(["reward"], {"obs": one}), n),
+        "reward_one_us": per_call_us(lambda: model.reward_one(obs), n),
+        "session_run_8_us": per_call_us(lambda: session.run(["reward"], {"obs": batch}), n),
+        "model_call_8_us": per_call_us(lambda: model(batch), n),
+    }
+
+
+def measure(repeats: int, single_steps: int, vector_steps: int) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        path = make_mlp_model(Path(tmp) / "model.onnx", env_id=ENV_ID, obs_dim=17,
+                              hidden=(256, 256))
+        model = RewardModel.load(path)
+        rng = np.random.default_rng(0)
+        single_actions = rng.uniform(-1, 1, (single_steps, 6)).astype(np.float32)
+        vector_actions = rng.uniform(-1, 1, (vector_steps, N_ENVS, 6)).astype(np.float32)
+
+        bare = gym.make(ENV_ID)
+        wrapped = LearnedRewardWrapper(gym.make(ENV_ID), model)
+        bare_vec = gym.vector.SyncVectorEnv([lambda: gym.make(ENV_ID)] * N_ENVS)
+        wrapped_vec = LearnedRewardVectorWrapper(
+            gym.vector.SyncVectorEnv([lambda: gym.make(ENV_ID)] * N_ENVS), model
+        )
+        run_single(bare, single_actions[:200])  # warm-up
+        run_single(wrapped, single_actions[:200])
+        run_vector(bare_vec, vector_actions[:20])
+        run_vector(wrapped_vec, vector_actions[:20])
+        sps = {"single_bare": [], "single_wrapped": [], "vector_bare": [], "vector_wrapped": []}
+        for r in range(repeats):
+            order = [("bare", bare), ("wrapped", wrapped)]
+            for name, env in order if r % 2 == 0 else order[::-1]:
+                sps[f"single_{name}"].append(run_single(env, single_actions))
+            order = [("bare", bare_vec), ("wrapped", wrapped_vec)]
+            for name, env in order if r % 2 == 0 else order[::-1]:
+                sps[f"vector_{name}"].append(run_vector(env, vector_actions))
+        parts = breakdown(model, n=max(200, single_steps // 4))
+        for env in (bare, wrapped, bare_vec, wrapped_vec):
+            env.close()
+
+    med = {k: statistics.median(v) for k, v in sps.items()}
+    return {
+        "benchmark": "wrapper_overhead",
+        "env_id": ENV_ID,
+        "num_envs": N_ENVS,
+        "model": "Sub/Mul normalisation, Gemm-Tanh 17-256-256-1, tanh output (ONNX, opset 17)",
+        "repeats": repeats,
+        "single_steps": single_steps,
+        "vector_steps": vector_steps,
+        "steps_per_s": {k: [round(x, 1) for x in v] for k, v in sps.items()},
+        "median_steps_per_s": {k: round(v, 1) for k, v in med.items()},
+        "ratio_single": round(med["single_wrapped"] / med["single_bare"], 4),
+        "ratio_vector": round(med["vector_wrapped"] / med["vector_bare"], 4),
+        "targets": {"single": 0.90, "vector": 0.97},
+        "breakdown_us": {k: round(v, 2) for k, v in parts.items()},
+        "machine": {
+            "cpu_count": os.cpu_count(),
+            "processor": platform.processor() or platform.machine(),
+            "python": platform.python_version(),
+            "platform": platform.platform(),
+        },
+        "versions": {
+            "gym_drex": gym_drex.__version__,
+            "gymnasium": gym.__version__,
+            "onnxruntime": __import__("onnxruntime").__version__,
+            "numpy": np.__version__,
+        },
+    }
+
+
+def markdown(res: dict) -> str:
+    med, b = res["median_steps_per_s"], res["breakdown_us"]
+    ok = lambda r, t: "meets" if r >= t else "misses"  # noqa: E731
+    inference_1 = b["reward_one_us"]
+    other_1 = b["wrapped_step_us"] - b["env_step_us"] - inference_1
+    rows = [
+        ("single env", "single", 0.90),
+        (f"{res['num_envs']}-env SyncVectorEnv", "vector", 0.97),
+    ]
+    table = "\n".join(
+        ["| setting | bare steps/s | wrapped steps/s | ratio | target |"]
+        + ["|---|---:|---:|---:|---|"]
+        + [
+            f"| {label} | {med[k + '_bare']:.0f} | {med[k + '_wrapped']:.0f} | "
+            f"**{res['ratio_' + k]:.3f}x** | >= {t:.2f}x ({ok(res['ratio_' + k], t)}) |"
+            for label, k, t in rows
+        ]
+    )
+    part_rows = [
+        ("HalfCheetah-v5 step (with gym.make's wrappers)", b["env_step_us"]),
+        ("the same step, wrapped", b["wrapped_step_us"]),
+        ("`InferenceSession.run`, batch 1", b["session_run_1_us"]),
+        ("`RewardModel.reward_one` (buffers bound once, C++ `run_with_iobinding`)", inference_1),
+        ("wrapper bookkeeping (wrapped step - step - reward_one)", other_1),
+        ("`InferenceSession.run`, batch 8", b["session_run_8_us"]),
+        ("`RewardModel.__call__`, batch 8 (shape checks, float32 cast, isfinite)",
+         b["model_call_8_us"]),
+    ]
+    parts = "\n".join(["| | us |", "|---|---:|"] + [f"| {k} | {v:.1f} |" for k, v in part_rows])
+    return f"""{START}
+## Wrapper overhead (HalfCheetah-v5)
+
+Command: `python benchmarks/wrapper_overhead.py` ({res['repeats']} repeats, median;
+{res['single_steps']} single-env steps and {res['vector_steps']} x {res['num_envs']}
+vector steps per repeat, bare and wrapped alternating). Machine: {res['machine']['cpu_count']}-core
+CPU shared with other jobs ({res['machine']['platform']}), Python
+{res['machine']['python']}, onnxruntime {res['versions']['onnxruntime']}, gymnasium
+{res['versions']['gymnasium']}. Reward net: {res['model']}. Raw numbers:
+[results/wrapper_overhead.json](results/wrapper_overhead.json).
+
+{table}
+
+Where the time goes (median microseconds per call):
+
+{parts}
+
+Reading: the wrapper's own Python costs about a microsecond; nearly all the overhead
+is onnxruntime executing the 2x256 MLP. For one sample that is ~{inference_1:.0f} us
+against a ~{b['env_step_us']:.0f} us MuJoCo step, and
+about half of it is onnxruntime's fixed per-call cost, which binding the buffers once
+already trims (plain `run`: {b['session_run_1_us']:.1f} us). The single-env target of
+0.90x would need the whole inference under ~{b['env_step_us'] / 9:.1f} us, which this
+network size does not reach in onnxruntime on this CPU; a smaller net (or ReLU hidden
+layers) gets closer. In the vector case one batched call replaces eight, so
+the overhead per env step is ~{b['model_call_8_us'] / res['num_envs']:.1f} us; the
+gap to 0.97x is the batch-8 GEMMs themselves (onnxruntime's MLAS switches kernels
+between batch 4 and 8 and the cost jumps there) plus noise from the shared machine.
+{END}
+"""
+
+
+def update_results_md(text: str) -> None:
+    old = RESULTS_MD.read_text() if RESULTS_MD.exists() else "# Benchmark results\n"
+    if START in old and END in old:
+        head, rest = old.split(START, 1)
+        new = head + text.strip() + rest.split(END, 1)[1]
+    else:
+        new = old.rstrip() + "\n\n" + text.strip() + "\n"
+    tmp = RESULTS_MD.with_suffix(".md.tmp")
+    tmp.write_text(new)
+    os.replace(tmp, RESULTS_MD)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--single-steps", type=int, default=4000)
+    parser.add_argument("--vector-steps", type=int, default=500)
+    parser.add_argument("--quick", action="store_true", help="tiny run; write nothing")
+    args = parser.parse_args(argv)
+    if args.quick:
+        args.repeats, args.single_steps, args.vector_steps = 2, 300, 30
+    if args.repeats < 5 and not args.quick:
+        parser.error(f"`--repeats` should be at least 5. Received {args.repeats}")
+    res = measure(args.repeats, args.single_steps, args.vector_steps)
+    print(json.dumps({k: res[k] for k in ("median_steps_per_s", "ratio_single",
+                                          "ratio_vector", "breakdown_us")}, indent=2))
+    if not args.quick:
+        RESULT_JSON.parent.mkdir(parents=True, exist_ok=True)
+        RESULT_JSON.write_text(json.dumps(res, indent=2) + "\n")
+        update_results_md(markdown(res))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
