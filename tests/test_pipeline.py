@@ -89,15 +89,18 @@ def test_presets_and_noise_types_run(demos, preset, noise):
     res = gym_drex.fit(demos, config=cfg)
     assert res.reward is not None and len(res.reward.nets) == cfg.ensemble_size
     assert np.all(np.isfinite(res.predict(FIXED)))
-    if cfg.output == "tanh":
-        assert np.all(np.abs(res.predict(FIXED * 100)) <= 1)
+    r = res.predict(FIXED * 100)
+    if cfg.output == "tanh":  # tanh, shifted by +1 to be non-negative
+        assert np.all((r >= 0) & (r <= 2))
+    else:
+        assert res.report["reward_offset"] == 0.0  # the baseline keeps the raw output
 
 
 def _preset_fields(preset):
     """The knobs that define a preset win over tiny_config's copies of the defaults."""
     return {k: v for k, v in FitConfig.preset(preset).to_dict().items()
             if k in ("gamma", "eta", "clip", "fixed_horizon", "ensemble_size",
-                     "normalize_input", "output")}  # fmt: skip
+                     "normalize_input", "output", "nonnegative")}  # fmt: skip
 
 
 def test_existing_output_refused_without_force(demos, fitted):

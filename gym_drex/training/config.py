@@ -80,12 +80,21 @@ class FitConfig:
     reward_hidden: tuple[int, ...] = _f((256, 256), "Hidden layer sizes of the reward MLP.")
     normalize_input: bool = _f(True, "Standardise observations inside the reward net.")
     output: Literal["tanh", "linear"] = _f("tanh", "Output activation of the reward net.")
+    nonnegative: bool = _f(
+        True,
+        "Shift the trained reward to be >= 0 (tanh + 1; a linear net minus its smallest value on "
+        "the rollouts). Preferences ignore constants; PPO in envs that terminate does not: a "
+        "negative reward teaches it to end episodes early.",
+    )
     use_action: bool = _f(False, "Reward depends on the action too: R(s', a) instead of R(s').")
     reward_lr: float = _f(1e-4, "Adam learning rate of the reward net.")
     reward_weight_decay: float = _f(1e-4, "Adam weight decay of the reward net.")
     reward_batch_size: int = _f(64, "Pairs per reward-learning minibatch.")
-    reward_max_epochs: int = _f(30, "Maximum reward-learning epochs over the training pairs.")
-    reward_patience: int = _f(3, "Epochs without validation-loss improvement before stopping.")
+    reward_max_epochs: int = _f(20, "Maximum reward-learning epochs over the training pairs.")
+    reward_patience: int = _f(2, "Epochs without validation-loss improvement before stopping.")
+    reward_min_delta: float = _f(
+        1e-3, "Validation-loss decrease that counts as an improvement (early stopping)."
+    )
     # -- misc
     n_envs: int = _f(0, "Envs stepped together in a rollout batch (0: all rollouts at once).")
     torch_threads: int = _f(1, "torch threads during the fit (1 keeps runs reproducible).")
@@ -140,7 +149,8 @@ class FitConfig:
         """Baseline D-REX (Brown et al., CoRL 2019), kept for comparison.
 
         Undiscounted sums, eta 0 (plain Bradley-Terry), no clip, variable-horizon
-        rollouts, an ensemble of 3 linear-output nets without input normalisation.
+        rollouts, an ensemble of 3 linear-output nets without input normalisation, and
+        the raw (unshifted) output.
 
         Example:
             >>> c = FitConfig.drex()
@@ -149,7 +159,7 @@ class FitConfig:
         """
         base = dict(
             gamma=1.0, eta=0.0, clip=None, fixed_horizon=False,
-            ensemble_size=3, normalize_input=False, output="linear",
+            ensemble_size=3, normalize_input=False, output="linear", nonnegative=False,
         )  # fmt: skip
         base.update(overrides)
         return cls(**base)

@@ -85,7 +85,8 @@ def to_onnx(
     if len(outs) > 1:
         nodes.append(helper.make_node("Mean", outs, ["ens"]))
         mean_out = "ens"
-    nodes.append(helper.make_node("Mul", [mean_out, const("scale", np.array(scale))], ["scaled"]))
+    nodes.append(helper.make_node("Add", [mean_out, const("offset", model.offset)], ["shifted"]))
+    nodes.append(helper.make_node("Mul", ["shifted", const("scale", np.array(scale))], ["scaled"]))
     inits.append(numpy_helper.from_array(np.array([-1], np.int64), "flat_shape"))
     nodes.append(helper.make_node("Reshape", ["scaled", "flat_shape"], ["reward"]))
     graph = helper.make_graph(

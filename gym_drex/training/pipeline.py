@@ -240,9 +240,12 @@ def fit(
             eta=config.eta, clip=config.clip, lr=config.reward_lr,
             weight_decay=config.reward_weight_decay, batch_size=config.reward_batch_size,
             max_epochs=config.reward_max_epochs, patience=config.reward_patience,
+            min_delta=config.reward_min_delta,
             rng=np.random.default_rng([config.seed, 3]),
             progress=lambda e, row: bar.update(1, val_acc=f"{row['val_accuracy']:.3f}"),
         )  # fmt: skip
+        if config.nonnegative:
+            learned.reward.offset.fill_(_nonnegative_offset(learned.reward, bank, config.output))
         times["reward"] = time.perf_counter() - t
 
         # 5. Export to ONNX, checked against torch.
@@ -261,7 +264,7 @@ def fit(
             "uses_action": "true" if uses_action else "false",
             "reward_convention": "next_obs",
             "gym_drex_version": _version(),
-        }
+        }  # fmt: skip
         proto = to_onnx(learned.reward, meta)
         probe_obs = bank.obs.reshape(-1, bank.obs.shape[-1])[:: max(1, bank.obs.size // 20000)]
         probe_act = (
@@ -293,6 +296,7 @@ def fit(
         "rollout_lengths": {"mean": float(np.mean([r.length for r in rollouts])),
                             "min": int(min(r.length for r in rollouts))},
         "onnx_parity_max_abs_diff": parity,
+        "reward_offset": float(learned.reward.offset),
         "demo_returns": demo_returns,
         "config": config.to_dict(),
     }  # fmt: skip
@@ -305,6 +309,7 @@ def fit(
         "act_space": meta["act_space"],
         "uses_action": uses_action,
         "reward_convention": "next_obs",
+        "reward_offset": float(learned.reward.offset),
         "fit_config": config.to_dict(),
         "seed": config.seed,
         "metrics": {
@@ -340,6 +345,17 @@ def fit(
         card["sha256"] = hashlib.sha256(data).hexdigest()
     bar.update(1)
     return FitResult(written, _clean(report), _clean(card), learned.reward, data)
+
+
+def _nonnegative_offset(reward: RewardEnsemble, bank: SnippetBank, output: str) -> float:
+    """The constant that makes the reward >= 0: 1 for tanh, else minus the smallest
+    reward over the rollouts' observations (so >= 0 wherever the rollouts went)."""
+    if output == "tanh":
+        return 1.0
+    with torch.no_grad():
+        obs = torch.as_tensor(bank.obs.reshape(-1, bank.obs.shape[-1]))
+        act = None if bank.acts is None else torch.as_tensor(bank.acts.reshape(len(obs), -1))
+        return float(-(reward(obs, act) - reward.offset).min())
 
 
 def _fidelity(reward: RewardEnsemble, rollouts: list[Rollout], uses_action: bool) -> dict[str, Any]:

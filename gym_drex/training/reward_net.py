@@ -70,17 +70,20 @@ class RewardEnsemble(nn.Module):
         (torch.Size([7]), torch.Size([3, 7]))
     """
 
-    def __init__(self, nets: list[RewardNet]) -> None:
+    def __init__(self, nets: list[RewardNet], offset: float = 0.0) -> None:
         super().__init__()
         self.nets = nn.ModuleList(nets)
+        # A constant added after training (see FitConfig.nonnegative); preferences
+        # between equal-length snippets do not depend on it.
+        self.register_buffer("offset", torch.tensor(float(offset)))
 
     def members(self, obs: torch.Tensor, act: torch.Tensor | None = None) -> torch.Tensor:
         """Each member's rewards, stacked on a new first axis."""
         return torch.stack([n(obs, act) for n in self.nets])
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor | None = None) -> torch.Tensor:
-        """The ensemble reward: the average of the members."""
-        return self.members(obs, act).mean(0)
+        """The ensemble reward: the average of the members, plus the offset."""
+        return self.members(obs, act).mean(0) + self.offset
 
 
 @dataclass(frozen=True)
@@ -139,6 +142,7 @@ def train_reward(
     batch_size: int = 64,
     max_epochs: int = 30,
     patience: int = 3,
+    min_delta: float = 1e-6,
     rng: np.random.Generator,
     progress: Callable[[int, dict], None] | None = None,
 ) -> RewardTrainResult:
@@ -198,7 +202,7 @@ def train_reward(
         history.append(row)
         if progress is not None:
             progress(epoch, row)
-        if val_loss < best - 1e-6:
+        if val_loss < best - min_delta:
             best, best_state, bad = val_loss, copy.deepcopy(model.state_dict()), 0
         else:
             bad += 1

@@ -1,0 +1,311 @@
+"""PPO on a learned reward, evaluated on the true one (``gym-drex train``).
+
+Every variant (improved, baseline, oracle) trains with the same PPO settings for
+an env: the RL Zoo's tuned hyperparameters for the env's ``-v4`` id, read from the
+installed ``rl_zoo3`` package (its ``hyperparams/ppo.yml``), or SB3's defaults plus
+VecNormalize where the zoo has no entry. The policy is evaluated on the standard
+base env, with its standard termination, on the true reward; the learned return of
+the same episodes is recorded beside it.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import os
+import platform
+import re
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from gym_drex._format import atomic_write
+
+__all__ = ["ppo_hyperparams", "resolve_target", "Target", "train_policy", "evaluate_policy"]
+
+
+def _zoo_key(env_id: str) -> str:
+    base = env_id.split(":", 1)[-1]
+    return re.sub(r"-v5$", "-v4", base)
+
+
+def _safe_policy_kwargs(text: str) -> dict[str, Any]:
+    """Evaluate the zoo's ``policy_kwargs`` string without ``eval``.
+
+    Only ``dict(...)`` calls, literals, lists and ``nn.<Activation>`` names are allowed.
+    """
+    from torch import nn
+
+    def ev(node: ast.AST) -> Any:
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "dict":
+            if node.args:
+                raise ValueError("positional arguments")
+            return {kw.arg: ev(kw.value) for kw in node.keywords}
+        if isinstance(node, ast.Dict):
+            return {ev(k): ev(v) for k, v in zip(node.keys, node.values, strict=True)}
+        if isinstance(node, (ast.List, ast.Tuple)):
+            return [ev(e) for e in node.elts]
+        if isinstance(node, ast.Constant):
+            return node.value
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub):
+            return -ev(node.operand)
+        if (
+            isinstance(node, ast.Attribute)
+            and isinstance(node.value, ast.Name)
+            and node.value.id == "nn"
+            and isinstance(getattr(nn, node.attr, None), type)
+        ):
+            return getattr(nn, node.attr)
+        raise ValueError(f"unsupported expression {ast.dump(node)[:60]}")
+
+    return ev(ast.parse(text.strip(), mode="eval").body)
+
+
+def ppo_hyperparams(env_id: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """PPO keyword arguments for ``env_id`` and a JSON description of where they came from.
+
+    Returns ``(ppo_kwargs, info)``: ``ppo_kwargs`` go to ``stable_baselines3.PPO``;
+    ``info`` has ``source``, ``zoo_key``, ``normalize`` (VecNormalize kwargs or None),
+    ``n_envs`` and the settings as JSON.
+
+    Example:
+        >>> kw, info = ppo_hyperparams("HalfCheetah-v5")
+        >>> info["zoo_key"], kw["n_steps"], info["normalize"]
+        ('HalfCheetah-v4', 512, {'norm_obs': True, 'norm_reward': True})
+        >>> ppo_hyperparams("Pendulum-v1")[1]["source"].startswith("rl-zoo3")
+        True
+    """
+    import yaml
+
+    key = _zoo_key(env_id)
+    try:
+        import rl_zoo3
+
+        path = Path(rl_zoo3.__file__).parent / "hyperparams" / "ppo.yml"
+        table = yaml.safe_load(path.read_text())
+        version = getattr(rl_zoo3, "__version__", "unknown")
+    except ImportError:
+        table, version = {}, None
+    entry = dict(table.get(key) or {})
+    if not entry:
+        info = {"source": "stable-baselines3 defaults + VecNormalize (no rl-zoo3 entry)",
+                "zoo_key": key, "normalize": {"norm_obs": True, "norm_reward": True},
+                "n_envs": 1, "settings": {}}  # fmt: skip
+        return {}, info
+    normalize = entry.pop("normalize", False)
+    if isinstance(normalize, str):
+        normalize = ast.literal_eval(normalize)
+    if normalize is True:
+        normalize = {"norm_obs": True, "norm_reward": True}
+    n_envs = int(entry.pop("n_envs", 1))
+    for drop in ("n_timesteps", "policy", "env_wrapper", "frame_stack", "callback"):
+        entry.pop(drop, None)
+    settings = dict(entry)
+    kwargs = dict(entry)
+    if isinstance(kwargs.get("policy_kwargs"), str):
+        kwargs["policy_kwargs"] = _safe_policy_kwargs(kwargs["policy_kwargs"])
+    for name in ("learning_rate", "clip_range"):
+        value = kwargs.get(name)
+        if isinstance(value, str) and value.startswith("lin_"):
+            start = float(value[4:])
+            kwargs[name] = lambda progress, s=start: progress * s
+    info = {
+        "source": f"rl-zoo3 {version} hyperparams/ppo.yml [{key}]",
+        "zoo_key": key,
+        "normalize": normalize or None,
+        "n_envs": n_envs,
+        "settings": settings,
+    }
+    return kwargs, info
+
+
+@dataclass(frozen=True)
+class Target:
+    """What PPO trains on: a learned reward over a base env, or the true reward."""
+
+    base_env_id: str
+    reward_model: str | None  # a model folder / .onnx; None: the oracle (true reward)
+    train_env_id: str  # the id made for training (a DREX id, or the base id)
+    env_kwargs: dict
+    registered: bool = False  # train_env_id is a registered DREX id
+
+    def make(self) -> gym.Env:
+        """The env PPO trains in."""
+        if self.reward_model is None or self.registered:
+            return gym.make(self.train_env_id, **self.env_kwargs)
+        from gym_drex.registration import make_env
+
+        return make_env(self.base_env_id, reward_model=self.reward_model, **self.env_kwargs)
+
+    @property
+    def variant(self) -> str:
+        return "oracle" if self.reward_model is None else "learned"
+
+
+def resolve_target(target: str, *, env: str | None = None, env_kwargs: dict | None = None) -> Target:
+    """Interpret ``gym-drex train``'s first argument.
+
+    ``target`` is a registered ``DREX-*`` id, a model folder / ``.onnx`` file (its env
+    is read from the model, or given by ``env``), or a plain Gymnasium id (the oracle:
+    PPO on the true reward).
+
+    Example:
+        >>> resolve_target("Pendulum-v1").variant
+        'oracle'
+    """
+    env_kwargs = dict(env_kwargs or {})
+    path = Path(target)
+    if path.exists():
+        from gym_drex.reward_model import RewardModel
+
+        model = RewardModel.load(path)
+        base = env or model.env_id
+        if not base:
+            raise ValueError(f"`env` is needed: {target!r} records no env id")
+        return Target(base, str(path), base, {**(model.card or {}).get("env_kwargs", {}), **env_kwargs})
+    import gym_drex  # noqa: F401  (registers the DREX ids)
+
+    name = target.split(":", 1)[-1]
+    spec = gym.spec(name) if ":" not in target else gym.spec(target)
+    if spec.entry_point == "gym_drex.registration:make_registered_env":
+        base = spec.kwargs["base_env_id"]
+        return Target(base, str(spec.kwargs["reward_model"]), name, env_kwargs, registered=True)
+    return Target(spec.id, None, target, env_kwargs)
+
+
+def _versions() -> dict[str, str]:
+    import gymnasium
+    import stable_baselines3
+    import torch
+
+    import gym_drex
+
+    out = {"gym_drex": gym_drex.__version__, "gymnasium": gymnasium.__version__,
+           "stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__,
+           "numpy": np.__version__, "python": platform.python_version()}  # fmt: skip
+    try:
+        import mujoco
+
+        out["mujoco"] = mujoco.__version__
+    except ImportError:
+        pass
+    return out
+
+
+def evaluate_policy(
+    model, obs_normalizer, env_id: str, *, episodes: int, seed: int, reward_model=None
+) -> dict[str, Any]:
+    """Deterministic episodes on the standard base env: true and learned returns.
+
+    ``obs_normalizer`` is the training VecNormalize (frozen) or None.
+
+    Example:
+        >>> evaluate_policy(model, None, "HalfCheetah-v5", episodes=10, seed=0)  # doctest: +SKIP
+    """
+    from gym_drex.reward_model import RewardModel
+    from gym_drex.training.rollouts import flatten_obs
+
+    rm = None if reward_model is None else RewardModel.load(reward_model)
+    env = gym.make(env_id)
+    true, learned, lengths = [], [], []
+    try:
+        for ep in range(episodes):
+            obs, _ = env.reset(seed=seed + ep)
+            done, ret, lret, n = False, 0.0, 0.0, 0
+            while not done:
+                o = obs if obs_normalizer is None else obs_normalizer.normalize_obs(obs)
+                action, _ = model.predict(o, deterministic=True)
+                obs, r, term, trunc, _ = env.step(action)
+                ret += float(r)
+                if rm is not None:
+                    lret += float(rm(flatten_obs(env.observation_space, obs)[None])[0])
+                n += 1
+                done = term or trunc
+            true.append(ret)
+            learned.append(lret)
+            lengths.append(n)
+    finally:
+        env.close()
+    return {
+        "episodes": episodes,
+        "true_returns": true,
+        "true_mean": float(np.mean(true)),
+        "true_std": float(np.std(true)),
+        "learned_returns": learned if rm is not None else None,
+        "lengths": lengths,
+    }
+
+
+def train_policy(
+    target: Target,
+    *,
+    timesteps: int,
+    seed: int = 0,
+    eval_episodes: int = 10,
+    out: str | os.PathLike | None = None,
+    progress: bool = False,
+    save_policy: str | os.PathLike | None = None,
+) -> dict[str, Any]:
+    """Train SB3 PPO on ``target`` and evaluate it on the true reward.
+
+    Returns the JSON record (also written atomically to ``out`` when given): config,
+    PPO settings and their source, true and learned returns, timings, versions.
+
+    Example:
+        >>> rec = train_policy(resolve_target("Pendulum-v1"), timesteps=256)  # doctest: +SKIP
+        >>> sorted(rec)[:3]  # doctest: +SKIP
+        ['env_id', 'eval', 'ppo']
+    """
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    if timesteps < 1:
+        raise ValueError(f"`timesteps` should be a positive integer. Received {timesteps}")
+    if eval_episodes < 1:
+        raise ValueError(f"`eval_episodes` should be at least 1. Received {eval_episodes}")
+    torch.set_num_threads(1)
+    kwargs, info = ppo_hyperparams(target.base_env_id)
+    t0 = time.perf_counter()
+    venv = make_vec_env(target.make, n_envs=info["n_envs"], seed=seed)
+    if info["normalize"]:
+        venv = VecNormalize(venv, gamma=kwargs.get("gamma", 0.99), **info["normalize"])
+    model = PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=0, **kwargs)
+    model.learn(total_timesteps=timesteps, progress_bar=progress)
+    t_train = time.perf_counter() - t0
+    normalizer = venv if isinstance(venv, VecNormalize) else None
+    if normalizer is not None:
+        normalizer.training = False
+    t1 = time.perf_counter()
+    ev = evaluate_policy(model, normalizer, target.base_env_id, episodes=eval_episodes,
+                         seed=10_000 + seed, reward_model=target.reward_model)  # fmt: skip
+    t_eval = time.perf_counter() - t1
+    if save_policy is not None:
+        model.save(str(save_policy))
+    venv.close()
+    record = {
+        "kind": "train",
+        "variant": target.variant,
+        "target": target.train_env_id,
+        "env_id": target.base_env_id,
+        "env_kwargs": target.env_kwargs,
+        "reward_model": target.reward_model,
+        "seed": seed,
+        "timesteps": timesteps,
+        "ppo": info,
+        "eval": ev,
+        "times_s": {"train": round(t_train, 2), "eval": round(t_eval, 2)},
+        "steps_per_s": round(timesteps / t_train, 1),
+        "versions": _versions(),
+        "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},
+    }
+    if out is not None:
+        with atomic_write(out, "w") as f:
+            json.dump(record, f, indent=2)
+            f.write("\n")
+    return record
