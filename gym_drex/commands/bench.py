@@ -1,0 +1,70 @@
+"""``gym-drex bench GRID.toml``: run a resumable experiment grid; ``--report`` renders it."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register the ``bench`` verb.
+
+    Example:
+        >>> from gym_drex.cli import build_parser
+        >>> build_parser().parse_args(["bench", "g.toml"]).executor
+        'local'
+    """
+    p = sub.add_parser(
+        "bench",
+        help="run a grid of envs x variants x noise types x seeds (fit + PPO + eval)",
+        description="Each finished cell appends one JSON line to the results file; a rerun "
+        "skips finished cells, so a stopped grid continues where it left off.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("grid", nargs="?", help="grid TOML file (see benchmarks/grids/)")
+    p.add_argument("-r", "--results", default=None,
+                   help="results JSONL (default: next to the grid, <grid>.jsonl)")  # fmt: skip
+    p.add_argument("--executor", choices=("local", "ray"), default="local",
+                   help="local process pool, or Ray tasks")  # fmt: skip
+    p.add_argument("--workers", type=int, default=None, help="parallel cells (default: cores)")
+    p.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
+    p.add_argument("--workdir", default="runs", help="where fitted models go")
+    p.add_argument("--report", nargs="+", default=None, metavar="RESULTS",
+                   help="render tables and plots from results files instead of running")
+    p.add_argument("--report-dir", default=None, help="where --report writes (default: beside)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``gym-drex bench``.
+
+    Example:
+        >>> run(args)  # doctest: +SKIP
+    """
+    from gym_drex.training import require_torch
+
+    if args.report:
+        from gym_drex.training.bench_report import write_report
+
+        out = write_report(args.report, args.report_dir)
+        print(f"wrote {out}")
+        return 0
+    if not args.grid:
+        raise ValueError("`grid` is required unless --report is given")
+    require_torch()
+    from pathlib import Path
+
+    from gym_drex.training.bench import load_grid, run_grid
+
+    grid = load_grid(args.grid)
+    results = args.results or str(Path(args.grid).with_suffix(".jsonl"))
+
+    def log(msg: str) -> None:
+        print(f"[bench {grid.name}] {msg}", file=sys.stderr, flush=True)
+
+    lines = run_grid(grid, results, executor=args.executor, workers=args.workers,
+                     address=args.address, workdir=args.workdir, log=log)  # fmt: skip
+    print(f"{len(lines)} cells finished; results in {results}")
+    return 0

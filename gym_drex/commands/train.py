@@ -1,0 +1,71 @@
+"""``gym-drex train ID --timesteps N``: PPO on a learned reward, scored on the true one."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register the ``train`` verb.
+
+    Example:
+        >>> from gym_drex.cli import build_parser
+        >>> build_parser().parse_args(["train", "DREX-HalfCheetah-v0"]).timesteps
+        1000000
+    """
+    p = sub.add_parser(
+        "train",
+        help="train SB3 PPO on a learned reward and evaluate it on the true reward",
+        description="ID is a DREX-* id, a model folder / .onnx file (with --env if the model "
+        "names none), or a plain Gymnasium id (the oracle: PPO on the true reward). PPO uses "
+        "the RL Zoo's tuned settings for the env (rl-zoo3's ppo.yml, under its -v4 id), else "
+        "SB3 defaults plus VecNormalize; the record says which.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("target", metavar="ID", help="DREX id, model folder, or Gymnasium id")
+    p.add_argument("--env", default=None, help="base env of a model folder that names none")
+    p.add_argument("--env-module", action="append", default=[], metavar="MODULE",
+                   help="import MODULE first (registers custom envs); repeatable")  # fmt: skip
+    p.add_argument("--env-kwargs", default=None, metavar="JSON", help="gym.make kwargs")
+    p.add_argument("--timesteps", type=int, default=1_000_000, help="PPO environment steps")
+    p.add_argument("--seed", type=int, default=0, help="seed of PPO and the evaluation")
+    p.add_argument("--eval-episodes", type=int, default=10, help="true-reward episodes")
+    p.add_argument("-o", "--out", default=None, help="write the JSON record here")
+    p.add_argument("--save-policy", default=None, metavar="ZIP", help="save the PPO policy")
+    p.add_argument("--progress", action="store_true", help="show SB3's progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``gym-drex train``.
+
+    Example:
+        >>> run(args)  # doctest: +SKIP
+    """
+    from gym_drex.commands.fit import import_env_modules, parse_env_kwargs
+
+    import_env_modules(args.env_module)
+    from gym_drex.training import require_torch
+
+    require_torch()
+    from gym_drex.training.rl import resolve_target, train_policy
+
+    target = resolve_target(args.target, env=args.env, env_kwargs=parse_env_kwargs(args.env_kwargs))
+    rec = train_policy(target, timesteps=args.timesteps, seed=args.seed,
+                       eval_episodes=args.eval_episodes, out=args.out,
+                       progress=args.progress, save_policy=args.save_policy)  # fmt: skip
+    ev = rec["eval"]
+    learned = ev["learned_returns"]
+    print(
+        f"{rec['variant']} PPO on {rec['target']} ({rec['timesteps']} steps, "
+        f"{rec['times_s']['train']:.0f} s, settings: {rec['ppo']['source']})\n"
+        f"true return over {ev['episodes']} episodes: {ev['true_mean']:.1f} +- {ev['true_std']:.1f}"
+        + (f"; learned return {sum(learned) / len(learned):.1f}" if learned else "")
+        + (f"\nwrote {args.out}" if args.out else "")
+    )
+    if args.out is None:
+        print(json.dumps({"true_returns": ev["true_returns"]}))
+    return 0

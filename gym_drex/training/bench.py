@@ -1,0 +1,293 @@
+"""``gym-drex bench``: a grid of envs x reward variants x noise types x seeds.
+
+Each cell fits a reward (``improved`` or ``drex`` preset; none for ``oracle``), trains
+PPO on it (:func:`gym_drex.training.rl.train_policy`) and evaluates on the true
+reward. A finished cell appends one JSON line to the results file, written by the
+parent process only, flushed and fsynced; a rerun skips cells already there, so a
+grid stopped at any moment continues where it left off.
+
+Executors: ``local`` (a process pool, one torch thread per worker) and ``ray``
+(the same cell function as Ray tasks, so the grid scales to a cluster unchanged).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+import tomllib
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["Grid", "Cell", "load_grid", "done_cells", "run_cell", "run_grid"]
+
+VARIANTS = ("improved", "drex", "oracle")
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One grid cell; ``key`` identifies it in the results file."""
+
+    env_id: str
+    variant: str
+    noise: str | None
+    seed: int
+
+    @property
+    def key(self) -> str:
+        return f"{self.env_id}/{self.variant}/{self.noise or '-'}/seed{self.seed}"
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A parsed grid file.
+
+    Example:
+        >>> g = Grid(name="t", envs=["Pendulum-v1"], variants=["improved", "oracle"],
+        ...          noise=["epsilon", "ou"], seeds=[0], timesteps=256,
+        ...          demos={"Pendulum-v1": "d.npz"})
+        >>> [c.key for c in g.cells()]
+        ['Pendulum-v1/improved/epsilon/seed0', 'Pendulum-v1/improved/ou/seed0', 'Pendulum-v1/oracle/-/seed0']
+    """
+
+    name: str
+    envs: list[str]
+    variants: list[str]
+    noise: list[str]
+    seeds: list[int]
+    timesteps: int
+    demos: dict[str, str]
+    eval_episodes: int = 10
+    fit: dict[str, Any] = field(default_factory=dict)
+    root: str = "."
+
+    def cells(self) -> list[Cell]:
+        """Cells in run order: seed-major, so a stopped grid has every variant's
+        first seeds rather than all seeds of one variant."""
+        out = []
+        for seed in self.seeds:
+            for env in self.envs:
+                for variant in self.variants:
+                    noises = [None] if variant == "oracle" else self.noise
+                    out.extend(Cell(env, variant, n, seed) for n in noises)
+        return out
+
+    def demos_path(self, env_id: str) -> Path:
+        if env_id not in self.demos:
+            raise ValueError(f"`demos` in the grid file has no entry for {env_id!r}")
+        p = Path(self.demos[env_id])
+        return p if p.is_absolute() else Path(self.root) / p
+
+
+def load_grid(path: str | os.PathLike) -> Grid:
+    """Read a grid TOML file (see ``benchmarks/grids/``).
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> p = pathlib.Path(tempfile.mkdtemp()) / "g.toml"
+        >>> _ = p.write_text('name="t"\\nenvs=["Pendulum-v1"]\\nvariants=["oracle"]\\n'
+        ...                  'seeds=[0, 1]\\ntimesteps=128\\n')
+        >>> len(load_grid(p).cells())
+        2
+
+    Raises:
+        ValueError: for a missing or unknown key, or an unknown variant.
+    """
+    path = Path(path)
+    data = tomllib.loads(path.read_text())
+    known = {"name", "envs", "variants", "noise", "seeds", "timesteps", "demos",
+             "eval_episodes", "fit"}  # fmt: skip
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ValueError(f"unknown key(s) {unknown} in {path.name}; known: {sorted(known)}")
+    for key in ("envs", "variants", "seeds", "timesteps"):
+        if key not in data:
+            raise ValueError(f"`{key}` is missing from {path.name}")
+    bad = [v for v in data["variants"] if v not in VARIANTS]
+    if bad:
+        raise ValueError(f"`variants` in {path.name} should be among {VARIANTS}. Received {bad}")
+    return Grid(
+        name=data.get("name", path.stem),
+        envs=list(data["envs"]),
+        variants=list(data["variants"]),
+        noise=list(data.get("noise", ["epsilon"])),
+        seeds=[int(s) for s in data["seeds"]],
+        timesteps=int(data["timesteps"]),
+        demos=dict(data.get("demos", {})),
+        eval_episodes=int(data.get("eval_episodes", 10)),
+        fit=dict(data.get("fit", {})),
+        root=str(path.parent.resolve()),
+    )
+
+
+def done_cells(results: str | os.PathLike) -> set[str]:
+    """Keys of the cells already in a results file (a torn last line is ignored).
+
+    Example:
+        >>> done_cells("/nonexistent.jsonl")
+        set()
+    """
+    path = Path(results)
+    if not path.exists():
+        return set()
+    keys = set()
+    for line in path.read_text().splitlines():
+        try:
+            keys.add(json.loads(line)["cell"])
+        except (json.JSONDecodeError, KeyError, TypeError):
+            continue  # a line cut short by a stop; the cell simply runs again
+    return keys
+
+
+def run_cell(cell: Cell, grid: Grid, workdir: str) -> dict[str, Any]:
+    """Fit (unless oracle), train PPO and evaluate one cell; returns its JSON line.
+
+    Example:
+        >>> run_cell(Cell("Pendulum-v1", "oracle", None, 0), grid, "runs")  # doctest: +SKIP
+    """
+    import torch
+
+    torch.set_num_threads(1)
+    from gym_drex.training.config import FitConfig
+    from gym_drex.training.rl import Target, train_policy
+
+    t0 = time.perf_counter()
+    fit_info = None
+    if cell.variant == "oracle":
+        target = Target(cell.env_id, None, cell.env_id, {})
+    else:
+        from gym_drex.training.pipeline import fit
+
+        cfg = FitConfig.preset(cell.variant, **{**grid.fit, "seed": cell.seed, "noise": cell.noise})
+        out = Path(workdir) / "models" / cell.key.replace("/", "__")
+        res = fit(grid.demos_path(cell.env_id), config=cfg, out_dir=out, force=True)
+        r = res.report
+        fit_info = {"model_dir": str(out), "times_s": r["times_s"],
+                    "pair_accuracy": r["pair_accuracy"], "pearson": r["held_out"]["pearson"],
+                    "spearman": r["held_out"]["spearman"], "demo_returns": r["demo_returns"],
+                    "config": r["config"]}  # fmt: skip
+        target = Target(cell.env_id, str(out), cell.env_id, {})
+    record = train_policy(target, timesteps=grid.timesteps, seed=cell.seed,
+                          eval_episodes=grid.eval_episodes)  # fmt: skip
+    return {
+        "cell": cell.key,
+        "grid": grid.name,
+        "env_id": cell.env_id,
+        "variant": cell.variant,
+        "noise": cell.noise,
+        "seed": cell.seed,
+        "timesteps": grid.timesteps,
+        "fit": fit_info,
+        "train": record,
+        "wall_s": round(time.perf_counter() - t0, 1),
+        "host": {"node": platform.node(), "cpus": os.cpu_count()},
+        "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+
+
+def _append(results: Path, line: dict[str, Any]) -> None:
+    results.parent.mkdir(parents=True, exist_ok=True)
+    with open(results, "a") as f:
+        f.write(json.dumps(line) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _init_worker() -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def run_grid(
+    grid: Grid,
+    results: str | os.PathLike,
+    *,
+    executor: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    workdir: str | os.PathLike = "runs",
+    log=None,
+) -> list[dict[str, Any]]:
+    """Run every cell not yet in ``results``; returns the lines written now.
+
+    Example:
+        >>> run_grid(load_grid("benchmarks/grids/table2.toml"), "r.jsonl")  # doctest: +SKIP
+    """
+    results = Path(results)
+    todo = [c for c in grid.cells() if c.key not in done_cells(results)]
+    log = log or (lambda msg: None)
+    log(f"{len(todo)} of {len(grid.cells())} cells to run")
+    written: list[dict[str, Any]] = []
+    if not todo:
+        return written
+    workdir = str(workdir)
+    if executor == "local":
+        import concurrent.futures as cf
+        import multiprocessing as mp
+
+        n = workers or max(1, os.cpu_count() or 1)
+        with cf.ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"),
+                                    initializer=_init_worker) as pool:  # fmt: skip
+            futures = {pool.submit(run_cell, c, grid, workdir): c for c in todo}
+            for fut in cf.as_completed(futures):
+                line = fut.result()
+                _append(results, line)
+                written.append(line)
+                log(f"done {line['cell']} in {line['wall_s']} s: "
+                    f"true return {line['train']['eval']['true_mean']:.1f}")  # fmt: skip
+    elif executor == "ray":
+        try:
+            import ray
+        except ImportError as e:
+            raise ImportError("`--executor ray` needs Ray: pip install 'gym-drex[ray]'") from e
+        started_here = not ray.is_initialized()
+        if started_here:
+            if address:
+                ray.init(address=address)
+            else:
+                ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False)
+        remote = ray.remote(num_cpus=1)(_ray_cell)
+        pending = {remote.remote(c, grid, workdir): c for c in todo}
+        try:
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                for ref in ready:
+                    pending.pop(ref)
+                    line = ray.get(ref)
+                    _append(results, line)
+                    written.append(line)
+                    log(f"done {line['cell']} in {line['wall_s']} s")
+        finally:
+            if started_here:
+                ray.shutdown()
+    else:
+        raise ValueError(f"`executor` should be 'local' or 'ray'. Received {executor!r}")
+    return written
+
+
+def _ray_cell(cell: Cell, grid: Grid, workdir: str) -> dict[str, Any]:
+    _init_worker()
+    return run_cell(cell, grid, workdir)
+
+
+def read_results(paths: Iterable[str | os.PathLike]) -> list[dict[str, Any]]:
+    """All complete lines of one or more results files, later duplicates winning.
+
+    Example:
+        >>> read_results([])
+        []
+    """
+    rows: dict[str, dict[str, Any]] = {}
+    for p in paths:
+        for line in Path(p).read_text().splitlines():
+            try:
+                row = json.loads(line)
+                rows[row["cell"] + "@" + row.get("grid", "")] = row
+            except (json.JSONDecodeError, KeyError, TypeError):
+                continue
+    return list(rows.values())
