@@ -96,9 +96,36 @@ def breakdown(model: RewardModel, n: int) -> dict[str, float]:
         if wrapped.step(a)[3]:
             wrapped.reset()
 
+    def step_then_reward():  # the wrapper's work without the wrapper
+        o, _, _, truncated, _ = env.step(a)
+        model.reward_one(o)
+        if truncated:
+            env.reset()
+
+    # The vector step split in two: how long the 8 env steps and the batched call take
+    # when they alternate, against the env steps alone.
+    vec = gym.vector.SyncVectorEnv([lambda: gym.make(ENV_ID)] * N_ENVS)
+    acts = np.random.default_rng(1).uniform(-1, 1, (n // 4, N_ENVS, 6)).astype(np.float32)
+    vec.reset(seed=0)
+    alone = per_call_us(lambda: [vec.step(x) for x in acts], 1) / len(acts)
+    t_env = t_inf = 0.0
+    for _ in range(3):
+        for x in acts:
+            t0 = time.perf_counter()
+            o = vec.step(x)[0]
+            t1 = time.perf_counter()
+            model(o)
+            t_inf += time.perf_counter() - t1
+            t_env += t1 - t0
+    vec.close()
+    steps = 3 * len(acts)
     return {
+        "vector_step_alone_us": alone,
+        "vector_step_alternating_us": t_env / steps * 1e6,
+        "model_call_8_alternating_us": t_inf / steps * 1e6,
         "env_step_us": per_call_us(env_step, n),
         "wrapped_step_us": per_call_us(wrapped_step, n),
+        "step_then_reward_one_us": per_call_us(step_then_reward, n),
         "session_run_1_us": per_call_us(lambda: session.run(["reward"], {"obs": one}), n),
         "reward_one_us": per_call_us(lambda: model.reward_one(obs), n),
         "session_run_8_us": per_call_us(lambda: session.run(["reward"], {"obs": batch}), n),
@@ -133,7 +160,7 @@ def measure(repeats: int, single_steps: int, vector_steps: int) -> dict:
             order = [("bare", bare_vec), ("wrapped", wrapped_vec)]
             for name, env in order if r % 2 == 0 else order[::-1]:
                 sps[f"vector_{name}"].append(run_vector(env, vector_actions))
-        parts = breakdown(model, n=max(200, single_steps // 4))
+        parts = breakdown(model, n=max(200, single_steps // 5))
         for env in (bare, wrapped, bare_vec, wrapped_vec):
             env.close()
 
@@ -171,7 +198,8 @@ def markdown(res: dict) -> str:
     med, b = res["median_steps_per_s"], res["breakdown_us"]
     ok = lambda r, t: "meets" if r >= t else "misses"  # noqa: E731
     inference_1 = b["reward_one_us"]
-    other_1 = b["wrapped_step_us"] - b["env_step_us"] - inference_1
+    in_loop = b["step_then_reward_one_us"] - b["env_step_us"]
+    other_1 = b["wrapped_step_us"] - b["step_then_reward_one_us"]
     rows = [
         ("single env", "single", 0.90),
         (f"{res['num_envs']}-env SyncVectorEnv", "vector", 0.97),
@@ -189,11 +217,17 @@ def markdown(res: dict) -> str:
         ("HalfCheetah-v5 step (with gym.make's wrappers)", b["env_step_us"]),
         ("the same step, wrapped", b["wrapped_step_us"]),
         ("`InferenceSession.run`, batch 1", b["session_run_1_us"]),
-        ("`RewardModel.reward_one` (buffers bound once, C++ `run_with_iobinding`)", inference_1),
-        ("wrapper bookkeeping (wrapped step - step - reward_one)", other_1),
+        ("`RewardModel.reward_one` alone, hot caches (buffers bound once)", inference_1),
+        ("`reward_one` between MuJoCo steps (step + reward_one - step)", in_loop),
+        ("wrapper bookkeeping (wrapped step - (step + reward_one))", other_1),
         ("`InferenceSession.run`, batch 8", b["session_run_8_us"]),
         ("`RewardModel.__call__`, batch 8 (shape checks, float32 cast, isfinite)",
          b["model_call_8_us"]),
+        ("8-env SyncVectorEnv step, alone", b["vector_step_alone_us"]),
+        ("the same step, alternating with the batched reward call",
+         b["vector_step_alternating_us"]),
+        ("`RewardModel.__call__`, batch 8, alternating with vector steps",
+         b["model_call_8_alternating_us"]),
     ]
     parts = "\n".join(["| | us |", "|---|---:|"] + [f"| {k} | {v:.1f} |" for k, v in part_rows])
     return f"""{START}
@@ -213,17 +247,26 @@ Where the time goes (median microseconds per call):
 
 {parts}
 
-Reading: the wrapper's own Python costs about a microsecond; nearly all the overhead
-is onnxruntime executing the 2x256 MLP. For one sample that is ~{inference_1:.0f} us
-against a ~{b['env_step_us']:.0f} us MuJoCo step, and
-about half of it is onnxruntime's fixed per-call cost, which binding the buffers once
-already trims (plain `run`: {b['session_run_1_us']:.1f} us). The single-env target of
-0.90x would need the whole inference under ~{b['env_step_us'] / 9:.1f} us, which this
-network size does not reach in onnxruntime on this CPU; a smaller net (or ReLU hidden
-layers) gets closer. In the vector case one batched call replaces eight, so
-the overhead per env step is ~{b['model_call_8_us'] / res['num_envs']:.1f} us; the
-gap to 0.97x is the batch-8 GEMMs themselves (onnxruntime's MLAS switches kernels
-between batch 4 and 8 and the cost jumps there) plus noise from the shared machine.
+Reading: the wrapper's own Python (the extra `step` frame, flattening, the `info`
+entry) costs ~{other_1:.1f} us a step; the rest is onnxruntime running the 2x256 MLP.
+Alone, with hot caches, `reward_one` takes {inference_1:.1f} us (plain
+`InferenceSession.run`: {b['session_run_1_us']:.1f} us; binding the buffers once saves
+the difference). Between two MuJoCo steps the same call takes ~{in_loop:.1f} us: the
+net's ~280 KB of float32 weights are out of L1 after the simulator has run (and the
+CPU may also pay for switching between AVX-512 GEMM code and scalar simulator code;
+the two effects are not separated here).
+Against a ~{b['env_step_us']:.0f} us step that is the {1 - res['ratio_single']:.0%}
+single-env loss; 0.90x would need the whole inference under
+~{b['env_step_us'] / 9:.1f} us, out of reach for this network size in onnxruntime on
+this CPU (smaller nets get closer). In the vector case one batched call replaces eight
+(batch 8: {b['model_call_8_us']:.1f} us hot), but the same cache contention shows: between
+vector steps the batched call takes ~{b['model_call_8_alternating_us']:.0f} us, and the
+eight env steps themselves slow from {b['vector_step_alone_us']:.0f} to
+{b['vector_step_alternating_us']:.0f} us when each is followed by inference (the same
+cache/AVX effects in the other direction). Together that is the vector gap to 0.97x;
+the wrapper's Python (flattening, the autoreset mask, the info arrays) is a few
+microseconds of it. On this shared 2-core machine run-to-run noise is several
+percent, so ratios move between runs.
 {END}
 """
 
@@ -243,8 +286,8 @@ def update_results_md(text: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--single-steps", type=int, default=4000)
-    parser.add_argument("--vector-steps", type=int, default=500)
+    parser.add_argument("--single-steps", type=int, default=10000)
+    parser.add_argument("--vector-steps", type=int, default=1500)
     parser.add_argument("--quick", action="store_true", help="tiny run; write nothing")
     args = parser.parse_args(argv)
     if args.quick:
