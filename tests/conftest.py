@@ -54,9 +54,13 @@ class ModelStore:
 
     def register(self) -> list[str]:
         """Register the store's models; they are unregistered after the test."""
+        from gym_drex import store
         from gym_drex.registration import register_models
 
-        ids = register_models()
+        # Only this store's ids: the bundled models are registered too, but they are
+        # not the test's to unregister.
+        mine = {e.id for e in store.find_models(source="user")}
+        ids = [i for i in register_models() if i in mine]
         self.registered += ids
         return ids
 

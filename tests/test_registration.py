@@ -122,7 +122,7 @@ def test_make_env_wraps_any_env(cheetah_model):
 def test_register_again_is_quiet(store):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        assert sorted(register_models()) == [CHEETAH, HOPPER]
+        assert {CHEETAH, HOPPER} <= set(register_models())
 
 
 def test_foreign_id_is_left_alone(model_store):
