@@ -184,7 +184,8 @@ def test_remove(model_store, src, monkeypatch, tmp_path):
     assert (bundled / "b").exists()
 
 
-def test_cli(model_store, src, capsys):
+def test_cli(model_store, src, capsys, tmp_path, monkeypatch):
+    monkeypatch.setattr(store, "bundled_models_dir", lambda: tmp_path / "no-bundled-models")
     assert main(["models", "list"]) == 0
     assert "No models installed" in capsys.readouterr().out
     assert main(["models", "install", str(src)]) == 0

@@ -66,8 +66,11 @@ def run(args: argparse.Namespace) -> int:
     Example:
         >>> import os, tempfile
         >>> os.environ["GYM_DREX_HOME"] = tempfile.mkdtemp()
-        >>> run(argparse.Namespace(action="list", json=True))
-        0
+        >>> import contextlib, io
+        >>> with contextlib.redirect_stdout(io.StringIO()) as out:
+        ...     code = run(argparse.Namespace(action="list", json=True))
+        >>> code, '"source": "bundled"' in out.getvalue()
+        (0, True)
         >>> del os.environ["GYM_DREX_HOME"]
     """
     from gym_drex import store
