@@ -21,6 +21,7 @@ import torch
 from onnx import TensorProto, helper, numpy_helper
 
 from gym_drex._format import FORMAT_VERSION, META_KEYS, atomic_write
+from gym_drex.store import sha256_file  # noqa: F401  (re-exported for the training side)
 from gym_drex.training.reward_net import RewardEnsemble
 
 __all__ = ["to_onnx", "check_parity", "save_onnx", "sha256_file", "OPSET"]
@@ -157,20 +158,3 @@ def save_onnx(proto: onnx.ModelProto, path: str | Path) -> str:
     with atomic_write(path, "wb") as f:
         f.write(data)
     return hashlib.sha256(data).hexdigest()
-
-
-def sha256_file(path: str | Path) -> str:
-    """sha256 hex digest of a file.
-
-    Example:
-        >>> import tempfile, pathlib
-        >>> p = pathlib.Path(tempfile.mkdtemp()) / "x"
-        >>> _ = p.write_bytes(b"")
-        >>> sha256_file(p)[:8]
-        'e3b0c442'
-    """
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
