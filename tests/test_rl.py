@@ -1,0 +1,72 @@
+"""Tests of gym_drex/training/rl.py and the `train` verb (tiny PPO budgets)."""
+
+import json
+
+import pytest
+from fit_helpers import pendulum_demos, tiny_config
+
+import gym_drex
+from gym_drex.cli import main
+from gym_drex.training.rl import _safe_policy_kwargs, ppo_hyperparams, resolve_target, train_policy
+
+
+@pytest.fixture(scope="module")
+def pendulum_model(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rl") / "pendulum"
+    gym_drex.fit(pendulum_demos(), config=tiny_config(), out_dir=out)
+    return out
+
+
+def test_zoo_hyperparameters_are_read_from_the_installed_package():
+    kw, info = ppo_hyperparams("Hopper-v5")
+    assert info["zoo_key"] == "Hopper-v4" and info["source"].startswith("rl-zoo3")
+    assert kw["n_steps"] == 512 and kw["batch_size"] == 32
+    from torch import nn
+
+    assert kw["policy_kwargs"]["activation_fn"] is nn.ReLU
+    assert info["normalize"] == {"norm_obs": True, "norm_reward": True}
+    assert isinstance(info["settings"]["policy_kwargs"], str)  # recorded as in the zoo
+
+
+def test_no_zoo_entry_means_sb3_defaults_plus_vecnormalize():
+    kw, info = ppo_hyperparams("CartPole-v0")
+    assert kw == {} and "defaults" in info["source"] and info["normalize"]["norm_obs"]
+
+
+def test_policy_kwargs_are_parsed_without_eval():
+    got = _safe_policy_kwargs("dict(log_std_init=-2, net_arch=dict(pi=[64], vf=[64]))")
+    assert got == {"log_std_init": -2, "net_arch": {"pi": [64], "vf": [64]}}
+    with pytest.raises(ValueError, match="unsupported"):
+        _safe_policy_kwargs("dict(x=__import__('os').system('true'))")
+
+
+def test_resolve_target(pendulum_model):
+    assert resolve_target("Pendulum-v1").variant == "oracle"
+    t = resolve_target(str(pendulum_model))
+    assert (t.variant, t.base_env_id, t.registered) == ("learned", "Pendulum-v1", False)
+    t = resolve_target("DREX-HalfCheetah-v0")
+    assert t.registered and t.base_env_id == "HalfCheetah-v5"
+
+
+def test_train_policy_record(pendulum_model, tmp_path):
+    out = tmp_path / "rec.json"
+    rec = train_policy(resolve_target(str(pendulum_model)), timesteps=256, eval_episodes=2,
+                       out=out)  # fmt: skip
+    assert json.loads(out.read_text()) == json.loads(json.dumps(rec))
+    ev = rec["eval"]
+    assert ev["episodes"] == 2 and len(ev["true_returns"]) == 2 and len(ev["learned_returns"]) == 2
+    assert rec["variant"] == "learned" and rec["ppo"]["source"].startswith("rl-zoo3")
+    for k in ("gym_drex", "gymnasium", "stable_baselines3", "torch"):
+        assert k in rec["versions"]
+    with pytest.raises(ValueError, match="`timesteps`"):
+        train_policy(resolve_target("Pendulum-v1"), timesteps=0)
+
+
+def test_train_verb(pendulum_model, tmp_path, capsys):
+    out = tmp_path / "rec.json"
+    code = main(["train", "Pendulum-v1", "--timesteps", "128", "--eval-episodes", "1",
+                 "-o", str(out)])  # fmt: skip
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "oracle PPO on Pendulum-v1" in text and "true return over 1 episodes" in text
+    assert json.loads(out.read_text())["variant"] == "oracle"
