@@ -109,7 +109,7 @@ def report() -> str:
             if not rs:
                 lines.append(f"| {env_id} | {preset} | 0 (not run) | | | | | | | |")
                 continue
-            t = lambda k: med([r["times_s"][k] for r in rs])  # noqa: E731
+            t = lambda k, rs=rs: med([r["times_s"][k] for r in rs])  # noqa: E731
             pr = [r["pearson"] for r in rs]
             lines.append(
                 f"| {env_id} | {preset} | {len(rs)} | {t('bc'):.1f} | {t('rollouts'):.1f} | "

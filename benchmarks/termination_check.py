@@ -36,7 +36,8 @@ def main() -> None:
             key = f"{a.id}/terminate={terminate}/seed{seed}/{a.timesteps}"
             if key in done:
                 continue
-            target = resolve_target(a.id, env_kwargs={"terminate_when_unhealthy": terminate})
+            kwargs = {"terminate_when_unhealthy": terminate}
+            target = resolve_target(a.id, env_kwargs=kwargs)
             rec = train_policy(target, timesteps=a.timesteps, seed=seed, eval_episodes=10)
             line = {"key": key, "id": a.id, "terminate_when_unhealthy": terminate, "seed": seed,
                     "timesteps": a.timesteps, "true_mean": rec["eval"]["true_mean"],

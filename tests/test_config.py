@@ -7,8 +7,9 @@ from gym_drex.training.config import FitConfig
 
 def test_presets_are_the_design_table():
     imp, base = FitConfig.improved(), FitConfig.drex()
-    assert (imp.gamma, imp.eta, imp.clip, imp.fixed_horizon, imp.horizon) == (0.99, 0.1, 50.0, True, 1000)
-    assert (imp.ensemble_size, imp.normalize_input, imp.output, imp.noise) == (1, True, "tanh", "epsilon")
+    assert (imp.gamma, imp.eta, imp.clip) == (0.99, 0.1, 50.0)
+    assert (imp.fixed_horizon, imp.horizon, imp.noise) == (True, 1000, "epsilon")
+    assert (imp.ensemble_size, imp.normalize_input, imp.output) == (1, True, "tanh")
     assert (base.gamma, base.eta, base.clip, base.fixed_horizon) == (1.0, 0.0, None, False)
     assert (base.ensemble_size, base.normalize_input, base.output) == (3, False, "linear")
     assert FitConfig() == imp

@@ -57,7 +57,9 @@ def test_clip_extreme_differences():
 
 def test_loss_is_vectorised_mean():
     vi, vj = torch.randn(1000), torch.randn(1000)
-    each = torch.stack([preference_loss(vi[k : k + 1], vj[k : k + 1], eta=0.2) for k in range(1000)])
+    each = torch.stack(
+        [preference_loss(vi[k : k + 1], vj[k : k + 1], eta=0.2) for k in range(1000)]
+    )
     assert preference_loss(vi, vj, eta=0.2).item() == pytest.approx(each.mean().item(), rel=1e-5)
 
 

@@ -32,8 +32,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
     p.add_argument("--workdir", default="runs", help="where fitted models go")
     p.add_argument("--report", nargs="+", default=None, metavar="RESULTS",
-                   help="render tables and plots from results files instead of running")
-    p.add_argument("--report-dir", default=None, help="where --report writes (default: beside)")
+                   help="render tables and plots from results files instead of running; "
+                   "with GRID, its cells are the planned ones (default: the grid files "
+                   "named by the results, beside them or in ../grids/)")  # fmt: skip
+    p.add_argument(
+        "--report-dir",
+        default=None,
+        help="where --report writes (default: the first results file's folder)",
+    )
     p.set_defaults(func=run)
 
 
@@ -48,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
     if args.report:
         from gym_drex.training.bench_report import write_report
 
-        out = write_report(args.report, args.report_dir)
+        grids = [args.grid] if args.grid else None  # the planned cells, when given
+        out = write_report(args.report, args.report_dir, grids=grids)
         print(f"wrote {out}")
         return 0
     if not args.grid:
@@ -64,7 +71,15 @@ def run(args: argparse.Namespace) -> int:
     def log(msg: str) -> None:
         print(f"[bench {grid.name}] {msg}", file=sys.stderr, flush=True)
 
-    lines = run_grid(grid, results, executor=args.executor, workers=args.workers,
-                     address=args.address, workdir=args.workdir, log=log)  # fmt: skip
+    try:
+        lines = run_grid(grid, results, executor=args.executor, workers=args.workers,
+                         address=args.address, workdir=args.workdir, log=log)  # fmt: skip
+    except KeyboardInterrupt:
+        print(f"gym-drex bench: interrupted; the cells that finished are in {results}. "
+              "Rerun the same command to continue.", file=sys.stderr)  # fmt: skip
+        return 130
+    except RuntimeError as e:  # some cells failed; the others' lines were written
+        print(f"gym-drex bench: error: {e}", file=sys.stderr)
+        return 1
     print(f"{len(lines)} cells finished; results in {results}")
     return 0

@@ -79,10 +79,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seed", type=int, default=None, help="seed (default: 0)")
     p.add_argument("--env", default=None, help="env id to roll out in (default: the demos' env_id)")
-    p.add_argument("--env-module", action="append", default=[], metavar="MODULE",
-                   help="import MODULE first, e.g. one that registers your envs (repeatable)")  # fmt: skip
-    p.add_argument("--env-kwargs", default=None, metavar="JSON",
-                   help='extra gym.make kwargs as JSON, e.g. \'{"ctrl_cost_weight": 0.1}\'')  # fmt: skip
+    p.add_argument(
+        "--env-module", action="append", default=[], metavar="MODULE",
+        help="import MODULE first, e.g. one that registers your envs (repeatable)",
+    )  # fmt: skip
+    p.add_argument(
+        "--env-kwargs", default=None, metavar="JSON",
+        help='extra gym.make kwargs as JSON, e.g. \'{"ctrl_cost_weight": 0.1}\'',
+    )  # fmt: skip
     p.add_argument("--model-id", default=None, help="registered id (default: DREX-<Name>-v0)")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bars or summary")

@@ -16,11 +16,15 @@ import json
 import os
 import platform
 import time
-import tomllib
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+try:
+    import tomllib
+except ImportError:  # Python 3.10
+    import tomli as tomllib
 
 __all__ = ["Grid", "Cell", "load_grid", "done_cells", "run_cell", "run_grid"]
 
@@ -49,8 +53,11 @@ class Grid:
         >>> g = Grid(name="t", envs=["Pendulum-v1"], variants=["improved", "oracle"],
         ...          noise=["epsilon", "ou"], seeds=[0], timesteps=256,
         ...          demos={"Pendulum-v1": "d.npz"})
-        >>> [c.key for c in g.cells()]
-        ['Pendulum-v1/improved/epsilon/seed0', 'Pendulum-v1/improved/ou/seed0', 'Pendulum-v1/oracle/-/seed0']
+        >>> for c in g.cells():
+        ...     print(c.key)
+        Pendulum-v1/improved/epsilon/seed0
+        Pendulum-v1/improved/ou/seed0
+        Pendulum-v1/oracle/-/seed0
     """
 
     name: str
@@ -94,10 +101,17 @@ def load_grid(path: str | os.PathLike) -> Grid:
         2
 
     Raises:
-        ValueError: for a missing or unknown key, or an unknown variant.
+        ValueError: for a missing or unknown key, a value of the wrong type, an unknown
+            variant or noise type, a ``[fit]`` option that FitConfig rejects, or an env
+            that needs demos (a non-oracle variant) without a ``[demos]`` file that exists.
+            Everything is checked here, so a mistake fails at once rather than hours into
+            the grid.
     """
     path = Path(path)
-    data = tomllib.loads(path.read_text())
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{path.name} is not valid TOML: {e}") from e
     known = {"name", "envs", "variants", "noise", "seeds", "timesteps", "demos",
              "eval_episodes", "fit"}  # fmt: skip
     unknown = sorted(set(data) - known)
@@ -106,21 +120,67 @@ def load_grid(path: str | os.PathLike) -> Grid:
     for key in ("envs", "variants", "seeds", "timesteps"):
         if key not in data:
             raise ValueError(f"`{key}` is missing from {path.name}")
-    bad = [v for v in data["variants"] if v not in VARIANTS]
+
+    def str_list(key: str, default: list[str] | None = None) -> list[str]:
+        value = data.get(key, default)
+        if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+            raise ValueError(f"`{key}` in {path.name} should be a non-empty list of strings. "
+                             f"Received {value!r}")  # fmt: skip
+        return list(value)
+
+    def positive_int(key: str, default: int | None = None) -> int:
+        value = data.get(key, default)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"`{key}` in {path.name} should be a positive integer. "
+                             f"Received {value!r}")  # fmt: skip
+        return value
+
+    envs, variants = str_list("envs"), str_list("variants")
+    bad = [v for v in variants if v not in VARIANTS]
     if bad:
         raise ValueError(f"`variants` in {path.name} should be among {VARIANTS}. Received {bad}")
-    return Grid(
-        name=data.get("name", path.stem),
-        envs=list(data["envs"]),
-        variants=list(data["variants"]),
-        noise=list(data.get("noise", ["epsilon"])),
-        seeds=[int(s) for s in data["seeds"]],
-        timesteps=int(data["timesteps"]),
-        demos=dict(data.get("demos", {})),
-        eval_episodes=int(data.get("eval_episodes", 10)),
+    noise = str_list("noise", ["epsilon"])
+    seeds = data["seeds"]
+    if (not isinstance(seeds, list) or not seeds
+            or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds)):  # fmt: skip
+        raise ValueError(f"`seeds` in {path.name} should be a non-empty list of integers. "
+                         f"Received {seeds!r}")  # fmt: skip
+    for key in ("demos", "fit"):
+        if not isinstance(data.get(key, {}), dict):
+            raise ValueError(f"`{key}` in {path.name} should be a table ([{key}])")
+    grid = Grid(
+        name=str(data.get("name", path.stem)),
+        envs=envs,
+        variants=variants,
+        noise=noise,
+        seeds=list(seeds),
+        timesteps=positive_int("timesteps"),
+        demos={str(k): str(v) for k, v in data.get("demos", {}).items()},
+        eval_episodes=positive_int("eval_episodes", 10),
         fit=dict(data.get("fit", {})),
         root=str(path.parent.resolve()),
     )
+    fitted = [v for v in variants if v != "oracle"]
+    if fitted:
+        from gym_drex.training.config import FitConfig
+
+        for key, source in (("seed", "seeds"), ("noise", "noise")):
+            if key in grid.fit:
+                raise ValueError(f"`{key}` cannot be set in [fit] of {path.name}: each cell "
+                                 f"takes it from the grid's `{source}` list")  # fmt: skip
+        for variant in fitted:
+            for n in noise:
+                try:
+                    FitConfig.preset(variant, **{**grid.fit, "noise": n})
+                except TypeError as e:
+                    raise ValueError(f"[fit] in {path.name}: {e}") from e
+                except ValueError as e:
+                    raise ValueError(f"{path.name} ({variant}, noise {n!r}): {e}") from e
+        for env in envs:
+            demos = grid.demos_path(env)  # raises for a missing entry
+            if not demos.is_file():
+                raise ValueError(f"the demos for {env} in {path.name} do not exist: {demos}")
+    return grid
 
 
 def done_cells(results: str | os.PathLike) -> set[str]:
@@ -190,8 +250,15 @@ def run_cell(cell: Cell, grid: Grid, workdir: str) -> dict[str, Any]:
 
 def _append(results: Path, line: dict[str, Any]) -> None:
     results.parent.mkdir(parents=True, exist_ok=True)
-    with open(results, "a") as f:
-        f.write(json.dumps(line) + "\n")
+    with open(results, "a+b") as f:
+        # A stop in the middle of a write leaves a torn last line without its
+        # newline; start on a fresh line so the new record is not glued to it.
+        f.seek(0, os.SEEK_END)
+        if f.tell() > 0:
+            f.seek(-1, os.SEEK_END)
+            if f.read(1) != b"\n":
+                f.write(b"\n")
+        f.write((json.dumps(line) + "\n").encode())
         f.flush()
         os.fsync(f.fileno())
 
@@ -201,6 +268,11 @@ def _init_worker() -> None:
     import torch
 
     torch.set_num_threads(1)
+
+
+def _done_message(line: dict[str, Any]) -> str:
+    return (f"done {line['cell']} in {line['wall_s']} s: "
+            f"true return {line['train']['eval']['true_mean']:.1f}")  # fmt: skip
 
 
 def run_grid(
@@ -215,32 +287,56 @@ def run_grid(
 ) -> list[dict[str, Any]]:
     """Run every cell not yet in ``results``; returns the lines written now.
 
+    A cell that fails is logged and does not stop the others; their lines are still
+    written, and a :class:`RuntimeError` naming the failed cells is raised at the end
+    (a rerun retries exactly those). An interrupt cancels the cells not yet started.
+
     Example:
         >>> run_grid(load_grid("benchmarks/grids/table2.toml"), "r.jsonl")  # doctest: +SKIP
     """
+    if executor not in ("local", "ray"):
+        raise ValueError(f"`executor` should be 'local' or 'ray'. Received {executor!r}")
     results = Path(results)
-    todo = [c for c in grid.cells() if c.key not in done_cells(results)]
+    done = done_cells(results)
+    todo = [c for c in grid.cells() if c.key not in done]
     log = log or (lambda msg: None)
     log(f"{len(todo)} of {len(grid.cells())} cells to run")
     written: list[dict[str, Any]] = []
+    failed: dict[str, BaseException] = {}
     if not todo:
         return written
     workdir = str(workdir)
+
+    def finish(line: dict[str, Any]) -> None:
+        _append(results, line)
+        written.append(line)
+        log(_done_message(line))
+
+    def fail(cell: Cell, exc: BaseException) -> None:
+        failed[cell.key] = exc
+        log(f"FAILED {cell.key}: {type(exc).__name__}: {exc}")
+
     if executor == "local":
         import concurrent.futures as cf
         import multiprocessing as mp
 
-        n = workers or max(1, os.cpu_count() or 1)
-        with cf.ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"),
-                                    initializer=_init_worker) as pool:  # fmt: skip
+        n = min(len(todo), workers or max(1, os.cpu_count() or 1))
+        pool = cf.ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"),
+                                      initializer=_init_worker)  # fmt: skip
+        try:
             futures = {pool.submit(run_cell, c, grid, workdir): c for c in todo}
             for fut in cf.as_completed(futures):
-                line = fut.result()
-                _append(results, line)
-                written.append(line)
-                log(f"done {line['cell']} in {line['wall_s']} s: "
-                    f"true return {line['train']['eval']['true_mean']:.1f}")  # fmt: skip
-    elif executor == "ray":
+                try:
+                    line = fut.result()
+                except Exception as e:  # reported at the end; the rest go on
+                    fail(futures[fut], e)
+                else:
+                    finish(line)
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
+    else:
         try:
             import ray
         except ImportError as e:
@@ -251,22 +347,32 @@ def run_grid(
                 ray.init(address=address)
             else:
                 ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False)
-        remote = ray.remote(num_cpus=1)(_ray_cell)
+        remote = ray.remote(num_cpus=1, max_retries=0)(_ray_cell)
         pending = {remote.remote(c, grid, workdir): c for c in todo}
         try:
             while pending:
                 ready, _ = ray.wait(list(pending), num_returns=1)
                 for ref in ready:
-                    pending.pop(ref)
-                    line = ray.get(ref)
-                    _append(results, line)
-                    written.append(line)
-                    log(f"done {line['cell']} in {line['wall_s']} s")
+                    cell = pending.pop(ref)
+                    try:
+                        line = ray.get(ref)
+                    except Exception as e:
+                        fail(cell, e)
+                    else:
+                        finish(line)
+        except BaseException:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            raise
         finally:
             if started_here:
                 ray.shutdown()
-    else:
-        raise ValueError(f"`executor` should be 'local' or 'ray'. Received {executor!r}")
+    if failed:
+        names = ", ".join(failed)
+        raise RuntimeError(
+            f"{len(failed)} of {len(todo)} cells failed ({names}); the {len(written)} that "
+            f"finished are in {results}. Rerun to retry the failed ones."
+        ) from next(iter(failed.values()))
     return written
 
 

@@ -41,7 +41,8 @@ def _safe_policy_kwargs(text: str) -> dict[str, Any]:
     from torch import nn
 
     def ev(node: ast.AST) -> Any:
-        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "dict":
+        is_name = isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
+        if is_name and node.func.id == "dict":
             if node.args:
                 raise ValueError("positional arguments")
             return {kw.arg: ev(kw.value) for kw in node.keywords}
@@ -146,7 +147,9 @@ class Target:
         return "oracle" if self.reward_model is None else "learned"
 
 
-def resolve_target(target: str, *, env: str | None = None, env_kwargs: dict | None = None) -> Target:
+def resolve_target(
+    target: str, *, env: str | None = None, env_kwargs: dict | None = None
+) -> Target:
     """Interpret ``gym-drex train``'s first argument.
 
     ``target`` is a registered ``DREX-*`` id, a model folder / ``.onnx`` file (its env
@@ -166,7 +169,8 @@ def resolve_target(target: str, *, env: str | None = None, env_kwargs: dict | No
         base = env or model.env_id
         if not base:
             raise ValueError(f"`env` is needed: {target!r} records no env id")
-        return Target(base, str(path), base, {**(model.card or {}).get("env_kwargs", {}), **env_kwargs})
+        card_kwargs = (model.card or {}).get("env_kwargs", {})
+        return Target(base, str(path), base, {**card_kwargs, **env_kwargs})
     import gym_drex  # noqa: F401  (registers the DREX ids)
 
     name = target.split(":", 1)[-1]
