@@ -48,7 +48,8 @@ def main() -> None:
                 f.write(json.dumps(line) + "\n")
                 f.flush()
                 os.fsync(f.fileno())
-            print(f"{key}: true return {line['true_mean']:.1f} +- {line['true_std']:.1f}", flush=True)
+            mean, std = line["true_mean"], line["true_std"]
+            print(f"{key}: true return {mean:.1f} +- {std:.1f}", flush=True)
 
 
 if __name__ == "__main__":
