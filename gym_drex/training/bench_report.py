@@ -1,0 +1,590 @@
+"""``gym-drex bench --report``: tables and plots from the grid's results files.
+
+:func:`write_report` reads one or more results JSONL files (one line per finished
+cell, see :mod:`gym_drex.training.bench`) and writes a markdown report with
+
+1. a Table 2 analogue per env (demonstrator, baseline D-REX, improved, oracle) with
+   the source paper's values beside ours,
+2. a Table 3 analogue (noise types, improved preset) with the paper's values,
+3. the cost (fit phases, fit + train wall time per cell, PPO steps/s and settings),
+4. the reward fidelity of every fitted cell,
+5. the planned cells that have no result yet,
+
+and one PNG per report: the true return of every seed per variant and env, with the
+demonstrator's average as a line. Every planned variant is shown with its number of
+seeds, ``n = 0 (not run)`` where none has finished; nothing missing is left out.
+
+Statistics: a cell's score is the mean true return of its evaluation episodes; "avg",
+"max" and "std" are over the seeds of a variant (std with ddof 1, blank for one seed).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections import defaultdict
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gym_drex._format import atomic_write
+
+__all__ = ["PAPER_TABLE2", "PAPER_TABLE3", "PAPER_COST_MIN", "write_report"]
+
+#: The source paper's Table 2 (ground-truth return of PPO on the learned reward):
+#: demonstrator avg/max, D-REX avg/max/std, and the improved method's avg/max/std.
+PAPER_TABLE2: dict[str, dict[str, dict[str, float]]] = {
+    "Hopper": {
+        "demonstrator": {"avg": 1020, "max": 1508},
+        "drex": {"avg": 2072, "max": 3023, "std": 1574},
+        "improved": {"avg": 2079, "max": 3307, "std": 940},
+    },
+    "HalfCheetah": {
+        "demonstrator": {"avg": 711, "max": 844},
+        "drex": {"avg": 1584, "max": 1809, "std": 128},
+        "improved": {"avg": 2060, "max": 2323, "std": 110},
+    },
+}
+
+#: The source paper's Table 3 (improved method by noise type): avg and std.
+PAPER_TABLE3: dict[str, dict[str, dict[str, float]]] = {
+    "Hopper": {
+        "epsilon": {"avg": 2079, "std": 940},
+        "gaussian": {"avg": 676, "std": 456},
+        "ou": {"avg": 13, "std": 12},
+    },
+    "HalfCheetah": {
+        "epsilon": {"avg": 2060, "std": 110},
+        "gaussian": {"avg": 493, "std": 189},
+        "ou": {"avg": 1220, "std": 938},
+    },
+}
+
+#: The paper's cost claims, in minutes: its method ("under 20 minutes for reward and
+#: policy") and the original D-REX code ("about 1 hour").
+PAPER_COST_MIN = {"improved": 20.0, "original": 60.0}
+
+#: Goals of the benchmark issue: improved / demonstrator average, and std/mean.
+_GOAL_RATIO = {"HalfCheetah": 5.0, "Hopper": 2.5}
+_PAPER_CV = {"HalfCheetah": 0.05, "Hopper": 0.45}
+
+_VARIANTS = ("improved", "drex", "oracle")
+_VARIANT_NAMES = {
+    "improved": "improved",
+    "drex": "baseline D-REX",
+    "oracle": "oracle (true reward)",
+}
+_NOISES = ("epsilon", "gaussian", "ou")
+_PHASES = ("bc", "rollouts", "reward", "export")
+
+
+# --------------------------------------------------------------------------- reading
+def _read_rows(paths: Sequence[Path]) -> list[dict[str, Any]]:
+    """Complete lines of the results files, one per (cell, budget): the last one read
+    wins (later in a file, or in a later file), as in :func:`read_results`."""
+    from gym_drex.training.bench import read_results
+
+    rows: dict[tuple[str, int], dict[str, Any]] = {}
+    for row in read_results(paths):
+        try:
+            key = (str(row["cell"]), int(row["timesteps"]))
+            float(row["train"]["eval"]["true_mean"])
+        except (KeyError, TypeError, ValueError):
+            continue  # not a cell line
+        rows.pop(key, None)
+        rows[key] = row
+    return list(rows.values())
+
+
+def _find_grids(paths: Sequence[Path], names: Iterable[str]) -> tuple[list, list[str]]:
+    """Grid files named by the results, looked for beside them and in ../grids/."""
+    from gym_drex.training.bench import load_grid
+
+    grids, missing = [], []
+    for name in sorted(set(names)):
+        for p in paths:
+            candidates = (p.parent / f"{name}.toml", p.parent.parent / "grids" / f"{name}.toml")
+            found = next((c for c in candidates if c.is_file()), None)
+            if found is not None:
+                try:
+                    grids.append(load_grid(found))
+                    break
+                except ValueError:
+                    continue
+        else:
+            missing.append(name)
+    return grids, missing
+
+
+def _as_grid(g: Any):
+    from gym_drex.training.bench import Grid, load_grid
+
+    return g if isinstance(g, Grid) else load_grid(g)
+
+
+# --------------------------------------------------------------------------- helpers
+def _paper_key(env_id: str) -> str | None:
+    base = env_id.split(":", 1)[-1].split("-", 1)[0]
+    return base if base in PAPER_TABLE2 else None
+
+
+def _score(row: dict[str, Any]) -> float:
+    return float(row["train"]["eval"]["true_mean"])
+
+
+def _stats(values: Sequence[float]) -> dict[str, float | None]:
+    v = np.asarray(values, dtype=float)
+    if v.size == 0:
+        return {"n": 0, "avg": None, "max": None, "std": None, "cv": None}
+    std = float(v.std(ddof=1)) if v.size > 1 else None
+    avg = float(v.mean())
+    cv = None if std is None or avg == 0 else std / abs(avg)
+    return {"n": int(v.size), "avg": avg, "max": float(v.max()), "std": std, "cv": cv}
+
+
+def _num(x: float | None, digits: int = 0) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "—"
+    return f"{x:,.{digits}f}".replace(",", "")
+
+
+def _ratio(a: float | None, b: float | None) -> float | None:
+    """``a / b``, or None where it has no meaning (a missing value, or ``b <= 0``)."""
+    if a is None or b is None or b <= 0:
+        return None
+    return a / b
+
+
+def _n_text(n: int, planned: int | None) -> str:
+    if n == 0:
+        return "n = 0 (not run)" if not planned else f"n = 0 of {planned} (not run)"
+    if planned and planned != n:
+        return f"{n} of {planned}"
+    return str(n)
+
+
+def _budget(steps: int) -> str:
+    if steps >= 1_000_000 and steps % 1_000_000 == 0:
+        return f"{steps // 1_000_000}M"
+    if steps >= 1000 and steps % 1000 == 0:
+        return f"{steps // 1000}k"
+    return str(steps)
+
+
+def _median(values: Iterable[float | None]) -> float | None:
+    v = [float(x) for x in values if x is not None]
+    return float(np.median(v)) if v else None
+
+
+def _table(header: Sequence[str], rows: Iterable[Sequence[str]], align: str = "") -> list[str]:
+    align = align or "l" + "r" * (len(header) - 1)
+    sep = ["---:" if a == "r" else "---" for a in align]
+    out = ["| " + " | ".join(header) + " |", "|" + "|".join(sep) + "|"]
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return out
+
+
+class _Data:
+    """The rows grouped the ways the tables need, with the planned cells."""
+
+    def __init__(self, rows: list[dict[str, Any]], planned: set[tuple[str, str, str, int, int]]):
+        self.rows = rows
+        # (env, budget) -> (variant, noise) -> [rows]
+        self.groups: dict[tuple[str, int], dict[tuple[str, str | None], list]] = defaultdict(
+            lambda: defaultdict(list)
+        )
+        for r in rows:
+            noise = None if r["variant"] == "oracle" else r.get("noise")
+            self.groups[(r["env_id"], int(r["timesteps"]))][(r["variant"], noise)].append(r)
+        # planned: (env, variant, noise or "-", seed, budget)
+        self.planned_count: dict[tuple[str, int, str, str | None], int] = defaultdict(int)
+        for env, variant, noise, _seed, steps in planned:
+            n = None if noise == "-" else noise
+            self.planned_count[(env, steps, variant, n)] += 1
+            _ = self.groups[(env, steps)]  # a planned env shows even with no rows
+        for g in self.groups.values():
+            for rs in g.values():
+                rs.sort(key=lambda r: r["seed"])
+
+    def sections(self) -> list[tuple[str, int]]:
+        return sorted(self.groups, key=lambda k: (k[0], k[1]))
+
+    def planned(self, env: str, steps: int, variant: str, noise: str | None) -> int | None:
+        return self.planned_count.get((env, steps, variant, noise)) or None
+
+    def demo_returns(self, env: str) -> list[float]:
+        """The demonstrator's returns for ``env`` (from any fitted cell; they share demos)."""
+        for r in self.rows:
+            fit = r.get("fit") or {}
+            if r["env_id"] == env and fit.get("demo_returns"):
+                return [float(x) for x in fit["demo_returns"]]
+        return []
+
+    def label(self, env: str, steps: int) -> str:
+        budgets = {s for e, s in self.groups if e == env}
+        return env if len(budgets) == 1 else f"{env} ({_budget(steps)} steps)"
+
+
+# --------------------------------------------------------------------------- sections
+def _table2(d: _Data, lines: list[str]) -> None:
+    lines += ["## 1. Table 2 analogue: ground-truth return of PPO on each reward", ""]
+    lines += [
+        "Improved and baseline D-REX use epsilon-greedy noise (the paper's Table 2 setting; "
+        "the other noise types are in Table 3). A cell's score is the mean true return of "
+        "its evaluation episodes on the standard base env; avg / max / std are over seeds "
+        "(std with ddof 1). Ratios are against the demonstrator's average (blank where "
+        "that average is not positive).",
+        "",
+    ]
+    for env, steps in d.sections():
+        g = d.groups[(env, steps)]
+        pk = _paper_key(env)
+        paper = PAPER_TABLE2.get(pk or "", {})
+        demos = d.demo_returns(env)
+        ds = _stats(demos)
+        some = next((rs[0] for rs in g.values() if rs), None)
+        episodes = some["train"]["eval"]["episodes"] if some else None
+        lines += [f"### {d.label(env, steps)}", ""]
+        lines.append(
+            f"PPO budget {_budget(steps)} steps per seed"
+            + (f", {episodes} evaluation episodes per seed." if episodes else ".")
+        )
+        lines.append("")
+        header = ["", "n", "avg", "max", "std", "std/mean", "avg / demo avg",
+                  "paper avg", "paper max", "paper std", "paper avg / demo avg"]  # fmt: skip
+        body = []
+        pd = paper.get("demonstrator", {})
+        body.append(["demonstrator", f"{ds['n']} episodes" if ds["n"] else "n = 0 (no fitted cell)",
+                     _num(ds["avg"]), _num(ds["max"]), "", "", "",
+                     _num(pd.get("avg")), _num(pd.get("max")), "", ""])  # fmt: skip
+        for variant in _VARIANTS:
+            noise = None if variant == "oracle" else "epsilon"
+            rs = g.get((variant, noise), [])
+            s = _stats([_score(r) for r in rs])
+            pv = paper.get(variant, {})
+            body.append([
+                _VARIANT_NAMES[variant],
+                _n_text(s["n"], d.planned(env, steps, variant, noise)),
+                _num(s["avg"]), _num(s["max"]), _num(s["std"]), _num(s["cv"], 2),
+                _num(_ratio(s["avg"], ds["avg"]), 2),
+                _num(pv.get("avg")), _num(pv.get("max")), _num(pv.get("std")),
+                _num(_ratio(pv.get("avg"), pd.get("avg")), 2),
+            ])  # fmt: skip
+        lines += _table(header, body)
+        lines.append("")
+        lines += _goals(env, g, ds, pk)
+    lines.append("")
+
+
+def _goals(env: str, g: dict, ds: dict, pk: str | None) -> list[str]:
+    imp = _stats([_score(r) for r in g.get(("improved", "epsilon"), [])])
+    base = _stats([_score(r) for r in g.get(("drex", "epsilon"), [])])
+    out = []
+    if pk in _GOAL_RATIO:
+        ratio = _ratio(imp["avg"], ds["avg"])
+        out.append(f"- improved / demonstrator: {_num(ratio, 2)}x, goal >= {_GOAL_RATIO[pk]}x: "
+                   + _verdict(None if ratio is None else ratio >= _GOAL_RATIO[pk]))  # fmt: skip
+    if pk in _PAPER_CV:
+        cv = imp["cv"]
+        out.append(
+            f"- improved std/mean across seeds: {_num(cv, 3)}, goal below the paper's "
+            f"{_PAPER_CV[pk]}: " + _verdict(None if cv is None else cv < _PAPER_CV[pk])
+        )
+    if imp["n"] and base["n"]:
+        better = imp["avg"] > base["avg"]
+        tie_lower_var = (
+            not better and imp["std"] is not None and base["std"] is not None
+            and abs(imp["avg"] - base["avg"]) <= (base["std"] or 0) and imp["std"] < base["std"]
+        )  # fmt: skip
+        out.append(f"- improved {_num(imp['avg'])} vs baseline {_num(base['avg'])} on the mean: "
+                   + ("met (higher mean)" if better else
+                      "met (tie within one baseline std, lower variance)" if tie_lower_var
+                      else "**not met**"))  # fmt: skip
+    elif pk:
+        out.append("- improved vs baseline: not decidable yet (a variant has no finished seed)")
+    return out + ([""] if out else [])
+
+
+def _verdict(ok: bool | None) -> str:
+    return "not decidable yet" if ok is None else ("met" if ok else "**not met**")
+
+
+def _table3(d: _Data, lines: list[str]) -> None:
+    lines += ["## 2. Table 3 analogue: noise type (improved preset)", ""]
+    lines += [
+        "True return over seeds per noise type; the epsilon rows are Table 2's improved "
+        "cells. Baseline D-REX rows appear only where a grid ran the baseline with "
+        "another noise type.",
+        "",
+    ]
+    header = ["env", "variant", "noise", "n", "avg", "std", "std/mean", "paper avg", "paper std"]
+    body = []
+    for env, steps in d.sections():
+        g = d.groups[(env, steps)]
+        paper = PAPER_TABLE3.get(_paper_key(env) or "", {})
+        noises = list(_NOISES) + sorted({n for (_v, n) in g if n is not None and n not in _NOISES})
+        for variant in ("improved", "drex"):
+            for noise in noises:
+                rs = g.get((variant, noise), [])
+                planned = d.planned(env, steps, variant, noise)
+                if variant == "drex" and (noise == "epsilon" or (not rs and not planned)):
+                    continue  # the baseline's epsilon cells are in Table 2
+                s = _stats([_score(r) for r in rs])
+                pv = paper.get(noise, {}) if variant == "improved" else {}
+                body.append([d.label(env, steps), _VARIANT_NAMES[variant], noise,
+                             _n_text(s["n"], planned), _num(s["avg"]), _num(s["std"]),
+                             _num(s["cv"], 2), _num(pv.get("avg")),
+                             _num(pv.get("std"))])  # fmt: skip
+    lines += _table(header, body, "lllrrrrrr")
+    lines.append("")
+
+
+def _table_cost(d: _Data, lines: list[str]) -> None:
+    lines += ["## 3. Cost", ""]
+    lines += [
+        f"The paper reports under {PAPER_COST_MIN['improved']:.0f} minutes for reward and "
+        f"policy with its method and about {PAPER_COST_MIN['original'] / 60:.0f} hour with "
+        "the original D-REX code. Below: medians over the cells of a group, in minutes "
+        "(steps/s: PPO training steps per second of wall time), "
+        "on the machine named (one PPO worker per core, one torch thread each).",
+        "",
+    ]
+    header = ["env", "budget", "variant", "host", "n", "fit",
+              *(f"fit: {p}" for p in _PHASES), "PPO train", "eval", "fit + train",
+              "vs 20 min", "vs 1 hour", "PPO steps/s"]  # fmt: skip
+    body = []
+    sources: dict[str, set[str]] = defaultdict(set)
+    for env, steps in d.sections():
+        g = d.groups[(env, steps)]
+        for variant in _VARIANTS:
+            by_host: dict[str, list] = defaultdict(list)
+            for (v, _n), rs in g.items():
+                if v == variant:
+                    for r in rs:
+                        h = r.get("host") or {}
+                        by_host[f"{h.get('node', '?')} ({h.get('cpus', '?')} CPUs)"].append(r)
+            for host, rs in sorted(by_host.items()):
+                fits = [(r.get("fit") or {}).get("times_s") or {} for r in rs]
+                fit_total = _median(f.get("total") for f in fits)
+                phases = [_median(f.get(p) for f in fits) for p in _PHASES]
+                train = _median(r["train"].get("times_s", {}).get("train") for r in rs)
+                ev = _median(r["train"].get("times_s", {}).get("eval") for r in rs)
+                both = _median(
+                    ((r.get("fit") or {}).get("times_s") or {}).get("total", 0.0)
+                    + r["train"].get("times_s", {}).get("train", 0.0)
+                    for r in rs
+                )
+                sps = _median(r["train"].get("steps_per_s") for r in rs)
+                for r in rs:
+                    sources[env].add(str((r["train"].get("ppo") or {}).get("source", "?")))
+
+                def m(s: float | None) -> str:
+                    return _num(None if s is None else s / 60, 2)
+
+                vs20 = _ratio(both, PAPER_COST_MIN["improved"] * 60)
+                vs60 = _ratio(both, PAPER_COST_MIN["original"] * 60)
+                body.append([env, _budget(steps), _VARIANT_NAMES[variant], host, str(len(rs)),
+                             m(fit_total) if variant != "oracle" else "—",
+                             *(m(p) if variant != "oracle" else "—" for p in phases),
+                             m(train), m(ev), m(both),
+                             f"{_num(vs20, 2)}x", f"{_num(vs60, 2)}x", _num(sps)])  # fmt: skip
+    if body:
+        lines += _table(header, body, "llll" + "r" * (len(header) - 4))
+    else:
+        lines.append("No finished cells.")
+    lines += ["", "PPO settings (the same for every variant of an env):", ""]
+    for env in sorted(sources):
+        lines.append(f"- {env}: " + "; ".join(sorted(sources[env])))
+    lines.append("")
+
+
+def _table_fidelity(d: _Data, lines: list[str]) -> None:
+    lines += ["## 4. Reward fidelity per fitted cell", ""]
+    lines += [
+        "Pair accuracy of the reward net on its training and validation preference pairs; "
+        "Pearson and Spearman correlation of learned vs true return on held-out noise "
+        "rollouts; the learned and true return of the trained policy's evaluation episodes.",
+        "",
+    ]
+    header = ["cell", "budget", "pair acc. train", "pair acc. val", "pearson", "spearman",
+              "policy true return", "policy learned return"]  # fmt: skip
+    body = []
+    for r in sorted(d.rows, key=lambda r: (r["env_id"], r["timesteps"], r["cell"])):
+        fit = r.get("fit")
+        if not fit:
+            continue
+        acc = fit.get("pair_accuracy") or {}
+        learned = r["train"]["eval"].get("learned_returns")
+        body.append([f"`{r['cell']}`", _budget(int(r["timesteps"])), _num(acc.get("train"), 3),
+                     _num(acc.get("val"), 3), _num(fit.get("pearson"), 3),
+                     _num(fit.get("spearman"), 3), _num(_score(r)),
+                     _num(float(np.mean(learned)) if learned else None, 1)])  # fmt: skip
+    lines += _table(header, body) if body else ["No fitted cells have finished."]
+    lines.append("")
+
+
+def _missing(d: _Data, planned: set, grid_notes: list[str], lines: list[str]) -> None:
+    lines += ["## 5. Planned cells without a result", ""]
+    done = {(r["cell"], int(r["timesteps"])) for r in d.rows}
+    todo = sorted(
+        (f"{env}/{variant}/{noise}/seed{seed}", steps)
+        for env, variant, noise, seed, steps in planned
+        if (f"{env}/{variant}/{noise}/seed{seed}", steps) not in done
+    )
+    if not planned:
+        lines.append("No grid file was found, so the planned cells are unknown; the tables "
+                     "show the n of what has finished.")  # fmt: skip
+    elif not todo:
+        lines.append(f"None: all {len(planned)} planned cells have finished.")
+    else:
+        lines.append(f"{len(todo)} of {len(planned)} planned cells have no result yet:")
+        lines.append("")
+        lines += [f"- `{c}` ({_budget(s)} steps)" for c, s in todo]
+    lines += [""] + grid_notes
+    lines.append("")
+
+
+# --------------------------------------------------------------------------- plot
+def _plot(d: _Data, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    sections = d.sections()
+    n = max(1, len(sections))
+    fig, axes = plt.subplots(1, n, figsize=(max(5.0, 4.2 * n), 4.2), squeeze=False)
+    for ax, (env, steps) in zip(axes[0], sections, strict=False):
+        g = d.groups[(env, steps)]
+        keys = [(v, None if v == "oracle" else "epsilon") for v in _VARIANTS]
+        extra = set(g) | {(v, n) for (e, st, v, n) in d.planned_count if (e, st) == (env, steps)}
+        keys += sorted((k for k in extra if k not in keys), key=lambda k: (k[0], k[1] or ""))
+        for i, (variant, noise) in enumerate(keys):
+            ys = [_score(r) for r in g.get((variant, noise), [])]
+            if ys:
+                ax.bar(i, float(np.mean(ys)), width=0.6, color=f"C{i}", alpha=0.35)
+                jitter = np.linspace(-0.12, 0.12, len(ys)) if len(ys) > 1 else [0.0]
+                ax.scatter(i + np.asarray(jitter), ys, color=f"C{i}", s=22, zorder=3)
+            else:
+                ax.text(
+                    i,
+                    0.03,
+                    "n = 0\n(not run)",
+                    ha="center",
+                    va="bottom",
+                    fontsize=8,
+                    transform=ax.get_xaxis_transform(),
+                )
+        labels = [variant if noise in (None, "epsilon") and variant != "oracle"
+                  else ("oracle" if variant == "oracle" else f"{variant}\n{noise}")
+                  for variant, noise in keys]  # fmt: skip
+        labels = [lab.replace("drex", "D-REX") for lab in labels]
+        ax.set_xticks(range(len(keys)), labels, fontsize=8)
+        demos = d.demo_returns(env)
+        if demos:
+            ax.axhline(float(np.mean(demos)), color="k", ls="--", lw=1, label="demonstrator avg")
+            ax.legend(loc="best", fontsize=8)
+        ax.set_title(d.label(env, steps), fontsize=10)
+        ax.set_ylabel("true return (per seed)")
+        ax.axhline(0, color="0.7", lw=0.6)
+    fig.tight_layout()
+    with atomic_write(path, "wb") as f:
+        fig.savefig(f, format="png", dpi=90)
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------- entry
+def write_report(
+    paths: str | os.PathLike | Iterable[str | os.PathLike],
+    out_dir: str | os.PathLike | None = None,
+    *,
+    grids: Iterable[Any] | None = None,
+) -> Path:
+    """Render results files into a markdown report and a PNG; returns the report's path.
+
+    ``paths`` are results JSONL files (a missing file is an error; a torn last line is
+    skipped). The report is ``REPORT-<grid>.md`` when every line comes from one grid,
+    else ``report.md``, written with its plot ``<report>-returns.png`` into ``out_dir``
+    (default: the first results file's folder). The planned cells come from ``grids``
+    (:class:`~gym_drex.training.bench.Grid` objects or grid files) or, by default, from
+    the grid files named by the results, looked for beside them and in ``../grids/``.
+
+    Example:
+        >>> import json, tempfile, pathlib
+        >>> d = pathlib.Path(tempfile.mkdtemp())
+        >>> row = {"cell": "Hopper-v5/oracle/-/seed0", "grid": "g", "env_id": "Hopper-v5",
+        ...        "variant": "oracle", "noise": None, "seed": 0, "timesteps": 1000,
+        ...        "fit": None, "wall_s": 9.0, "host": {"node": "vm", "cpus": 2},
+        ...        "train": {"eval": {"episodes": 2, "true_mean": 812.0,
+        ...                           "learned_returns": None},
+        ...                  "times_s": {"train": 8.0, "eval": 1.0}, "steps_per_s": 125.0,
+        ...                  "ppo": {"source": "rl-zoo3"}}}
+        >>> _ = (d / "g.jsonl").write_text(json.dumps(row) + "\\n")
+        >>> out = write_report([d / "g.jsonl"])
+        >>> out.name, (d / "REPORT-g-returns.png").is_file()
+        ('REPORT-g.md', True)
+        >>> "n = 0 (not run)" in out.read_text()
+        True
+    """
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise ValueError("`paths` should name at least one results file")
+    for p in paths:
+        if not p.is_file():
+            raise FileNotFoundError(f"results file not found: {p}")
+    rows = _read_rows(paths)
+    names = sorted({str(r.get("grid", "")) for r in rows if r.get("grid")})
+    grid_notes: list[str] = []
+    if grids is None:
+        found, missing = _find_grids(paths, names)
+        if missing:
+            grid_notes.append("Grid file(s) not found for " + ", ".join(f"`{m}`" for m in missing)
+                              + ": their planned cells are unknown.")  # fmt: skip
+    else:
+        found = [_as_grid(g) for g in grids]
+    planned = {(c.env_id, c.variant, c.noise or "-", c.seed, g.timesteps)
+               for g in found for c in g.cells()}  # fmt: skip
+    if found:
+        grid_notes.append(
+            "Planned cells from: "
+            + ", ".join(
+                f"`{g.name}` ({len(g.cells())} cells, {_budget(g.timesteps)} steps)" for g in found
+            )
+        )
+    data = _Data(rows, planned)
+
+    out_dir = Path(out_dir) if out_dir is not None else paths[0].parent
+    stem = f"REPORT-{names[0]}" if len(names) == 1 else "report"
+    md_path, png_path = out_dir / f"{stem}.md", out_dir / f"{stem}-returns.png"
+
+    hosts = sorted({f"{(r.get('host') or {}).get('node', '?')} "
+                    f"({(r.get('host') or {}).get('cpus', '?')} CPUs)" for r in rows})  # fmt: skip
+    versions = sorted({json.dumps(r["train"].get("versions", {}), sort_keys=True) for r in rows})
+    lines = [f"# Benchmark report: {', '.join(names) or 'no finished cells'}", ""]
+    lines += [
+        f"Generated by `gym-drex bench --report` from {len(rows)} finished cell(s) in "
+        + ", ".join(f"`{p.name}`" for p in paths)
+        + ".",
+        "",
+        f"- machines: {', '.join(hosts) or '—'}",
+    ]
+    for v in versions:
+        vd = json.loads(v)
+        if vd:
+            lines.append("- versions: " + ", ".join(f"{k} {vd[k]}" for k in sorted(vd)))
+    lines += ["", f"![true return per variant]({png_path.name})", ""]
+    _table2(data, lines)
+    _table3(data, lines)
+    _table_cost(data, lines)
+    _table_fidelity(data, lines)
+    _missing(data, planned, grid_notes, lines)
+
+    _plot(data, png_path)
+    with atomic_write(md_path, "w") as f:
+        f.write("\n".join(lines).rstrip() + "\n")
+    return md_path

@@ -1,0 +1,397 @@
+"""Tests of the benchmark grid (gym_drex/training/bench.py), its report
+(gym_drex/training/bench_report.py) and the ``gym-drex bench`` verb."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import pytest
+
+from gym_drex.cli import main
+from gym_drex.training.bench import Cell, done_cells, load_grid, read_results, run_grid
+from gym_drex.training.bench_report import PAPER_TABLE2, write_report
+
+pytest.importorskip("torch")
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+GRIDS = REPO_ROOT / "benchmarks" / "grids"
+TINY = GRIDS / "tiny.toml"
+DEMOS = REPO_ROOT / "tests" / "data" / "pendulum_demos.npz"
+
+
+# --------------------------------------------------------------------------- grid files
+def test_committed_grids_load():
+    tiny, t2, t3 = (load_grid(GRIDS / f"{n}.toml") for n in ("tiny", "table2", "table3"))
+    assert [c.key for c in tiny.cells()] == [
+        "Pendulum-v1/improved/epsilon/seed0",
+        "Pendulum-v1/oracle/-/seed0",
+    ]
+    # Table 2: 2 envs x (improved, drex, oracle) x 5 seeds, epsilon noise only.
+    assert len(t2.cells()) == 30 and t2.timesteps == 1_000_000
+    assert {c.noise for c in t2.cells()} == {"epsilon", None}
+    # Table 3 adds the other noise types; its epsilon cells are Table 2's.
+    assert len(t3.cells()) == 12 and {c.noise for c in t3.cells()} == {"gaussian", "ou"}
+    assert not {c.key for c in t2.cells()} & {c.key for c in t3.cells()}
+
+
+def _grid_file(tmp_path, body: str):
+    p = tmp_path / "g.toml"
+    p.write_text(body)
+    return p
+
+
+BASE = f"""name = "g"
+envs = ["Pendulum-v1"]
+variants = ["improved", "oracle"]
+seeds = [0]
+timesteps = 128
+[demos]
+"Pendulum-v1" = "{DEMOS.as_posix()}"
+"""
+
+
+@pytest.mark.parametrize(
+    "body, match",
+    [
+        ('colour = "red"\n' + BASE, r"unknown key\(s\) \['colour'\]"),
+        (BASE.replace("seeds = [0]\n", ""), "`seeds` is missing"),
+        (BASE.replace("timesteps = 128\n", ""), "`timesteps` is missing"),
+        (BASE.replace('"improved", "oracle"', '"improved", "gail"'), r"Received \['gail'\]"),
+        (BASE.replace("timesteps = 128", "timesteps = 0"), "`timesteps` .* positive integer"),
+        (BASE.replace("timesteps = 128", 'timesteps = "1M"'), "`timesteps` .* positive integer"),
+        (BASE.replace("seeds = [0]", 'seeds = ["a"]'), "`seeds` .* list of integers"),
+        (BASE.replace('envs = ["Pendulum-v1"]', 'envs = "Pendulum-v1"'), "`envs` .* list"),
+        (BASE.replace("seeds = [0]", 'seeds = [0]\nnoise = ["pink"]'), "`noise` should be one of"),
+        (BASE + "[fit]\nhorizon = 60\nbogus_knob = 1\n", r"\[fit\] in g.toml.*bogus_knob"),
+        (BASE + "[fit]\nnoise_levels = 1\n", "`noise_levels` should be at least 2"),
+        (BASE + "[fit]\nseed = 3\n", "`seed` cannot be set in \\[fit\\]"),
+        (BASE.replace(DEMOS.as_posix(), "nowhere.npz"), "demos for Pendulum-v1 .* do not exist"),
+        (BASE.split("[demos]")[0], "`demos` in the grid file has no entry for 'Pendulum-v1'"),
+        ("envs = [", "not valid TOML"),
+    ],
+)
+def test_load_grid_errors(tmp_path, body, match):
+    with pytest.raises(ValueError, match=match):
+        load_grid(_grid_file(tmp_path, body))
+
+
+def test_load_grid_oracle_only_needs_no_demos(tmp_path):
+    body = BASE.split("[demos]")[0].replace('"improved", "oracle"', '"oracle"')
+    grid = load_grid(_grid_file(tmp_path, body))
+    assert [c.key for c in grid.cells()] == ["Pendulum-v1/oracle/-/seed0"]
+
+
+def test_cells_are_seed_major():
+    grid = load_grid(TINY)
+    grid = type(grid)(**{**grid.__dict__, "seeds": [0, 1], "noise": ["epsilon", "ou"]})
+    assert [(c.seed, c.variant, c.noise) for c in grid.cells()] == [
+        (0, "improved", "epsilon"), (0, "improved", "ou"), (0, "oracle", None),
+        (1, "improved", "epsilon"), (1, "improved", "ou"), (1, "oracle", None),
+    ]  # fmt: skip
+
+
+# --------------------------------------------------------------------------- running
+def _check_line(line: dict, cell: Cell, timesteps: int):
+    assert line["cell"] == cell.key and line["grid"] == "tiny"
+    assert (line["env_id"], line["variant"], line["noise"], line["seed"]) == (
+        cell.env_id, cell.variant, cell.noise, cell.seed)  # fmt: skip
+    assert line["timesteps"] == timesteps
+    ev = line["train"]["eval"]
+    assert ev["episodes"] == 2 and len(ev["true_returns"]) == 2
+    assert ev["true_mean"] == pytest.approx(sum(ev["true_returns"]) / 2)
+    assert line["train"]["ppo"]["source"]
+    assert line["wall_s"] > 0 and line["host"]["cpus"] >= 1
+    if cell.variant == "oracle":
+        assert line["fit"] is None and ev["learned_returns"] is None
+    else:
+        fit = line["fit"]
+        assert set(fit["pair_accuracy"]) == {"train", "val"}
+        assert fit["times_s"]["total"] > 0 and len(fit["demo_returns"]) >= 1
+        assert len(ev["learned_returns"]) == 2
+        assert (REPO_ROOT / fit["model_dir"]).is_dir() or os.path.isdir(fit["model_dir"])
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """The tiny grid, run once on the local executor (two spawned workers)."""
+    tmp = tmp_path_factory.mktemp("tiny")
+    grid, results = load_grid(TINY), tmp / "results.jsonl"
+    logs: list[str] = []
+    t0 = time.perf_counter()
+    lines = run_grid(grid, results, workers=2, workdir=tmp / "runs", log=logs.append)
+    return grid, results, lines, logs, time.perf_counter() - t0
+
+
+def test_tiny_grid_local(tiny_run):
+    grid, results, lines, logs, _ = tiny_run
+    assert logs[0] == "2 of 2 cells to run"
+    assert sorted(line["cell"] for line in lines) == sorted(c.key for c in grid.cells())
+    by_key = {line["cell"]: line for line in lines}
+    for cell in grid.cells():
+        _check_line(by_key[cell.key], cell, grid.timesteps)
+    assert [json.loads(s) for s in results.read_text().splitlines()] == lines
+    assert done_cells(results) == {c.key for c in grid.cells()}
+    assert any(m.startswith("done Pendulum-v1/oracle/-/seed0 in ") for m in logs)
+
+
+def test_rerun_skips_done_cells(tiny_run, tmp_path):
+    grid, results, _, _, _ = tiny_run
+    before = results.read_bytes()
+    logs: list[str] = []
+    assert run_grid(grid, results, workdir=tmp_path / "runs", log=logs.append) == []
+    assert logs == ["0 of 2 cells to run"]
+    assert results.read_bytes() == before
+
+
+def test_torn_last_line_is_rerun(tiny_run, tmp_path):
+    """A stop in the middle of the last write: that cell runs again, and its new line
+    starts on a line of its own instead of being glued to the torn one."""
+    grid, results, _, _, _ = tiny_run
+    copy = tmp_path / "results.jsonl"
+    rows = results.read_text().splitlines()
+    oracle = next(i for i, s in enumerate(rows) if "/oracle/" in s)
+    kept = [s for i, s in enumerate(rows) if i != oracle]
+    torn = rows[oracle][: len(rows[oracle]) // 2]  # no newline: cut mid-write
+    copy.write_text("\n".join(kept) + "\n" + torn)
+    assert done_cells(copy) == {"Pendulum-v1/improved/epsilon/seed0"}
+    lines = run_grid(grid, copy, workers=1, workdir=tmp_path / "runs")
+    assert [line["cell"] for line in lines] == ["Pendulum-v1/oracle/-/seed0"]
+    text = copy.read_text().splitlines()
+    assert text[-2] == torn and json.loads(text[-1]) == lines[0]
+    assert done_cells(copy) == {c.key for c in grid.cells()}
+    assert len(read_results([copy])) == 2
+
+
+def test_a_failed_cell_does_not_stop_the_others(tmp_path):
+    body = (
+        'name = "f"\nenvs = ["NoSuchEnv-v0", "Pendulum-v1"]\nvariants = ["oracle"]\n'
+        "seeds = [0]\ntimesteps = 64\neval_episodes = 1\n"
+    )
+    grid, results = load_grid(_grid_file(tmp_path, body)), tmp_path / "r.jsonl"
+    logs: list[str] = []
+    with pytest.raises(RuntimeError, match=r"1 of 2 cells failed \(NoSuchEnv-v0/oracle/-/seed0\)"):
+        run_grid(grid, results, workers=1, workdir=tmp_path / "runs", log=logs.append)
+    assert done_cells(results) == {"Pendulum-v1/oracle/-/seed0"}
+    assert any(m.startswith("FAILED NoSuchEnv-v0/oracle/-/seed0: ") for m in logs)
+
+
+def test_unknown_executor(tmp_path):
+    with pytest.raises(ValueError, match="`executor` should be 'local' or 'ray'"):
+        run_grid(load_grid(TINY), tmp_path / "r.jsonl", executor="dask")
+
+
+@pytest.mark.expensive  # Ray's startup on a 2-core machine: ~20-40 s in all
+def test_tiny_grid_ray(tmp_path, monkeypatch):
+    ray = pytest.importorskip("ray", reason="the [ray] extra is not installed")
+    # Ray's workers are fresh interpreters: they must import this checkout's gym_drex.
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(
+        [str(REPO_ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]))  # fmt: skip
+    grid, results = load_grid(TINY), tmp_path / "results.jsonl"
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        lines = run_grid(grid, results, executor="ray", workdir=tmp_path / "runs")
+        assert ray.is_initialized()  # started by the caller: left running for it
+    finally:
+        ray.shutdown()
+    by_key = {line["cell"]: line for line in lines}
+    assert sorted(by_key) == sorted(c.key for c in grid.cells())
+    for cell in grid.cells():
+        _check_line(by_key[cell.key], cell, grid.timesteps)
+    assert done_cells(results) == set(by_key)
+    # A rerun is a no-op and does not even need Ray to start.
+    assert run_grid(grid, results, executor="ray", workdir=tmp_path / "runs") == []
+
+
+def test_cli_bench_tiny_is_resumable(tiny_run, tmp_path, capsys):
+    """``gym-drex bench GRID -r RESULTS`` on a finished grid: nothing to do."""
+    grid, results, _, _, _ = tiny_run
+    copy = tmp_path / "r.jsonl"
+    copy.write_bytes(results.read_bytes())
+    assert main(["bench", str(TINY), "-r", str(copy), "--workdir", str(tmp_path / "runs")]) == 0
+    assert "0 cells finished" in capsys.readouterr().out
+    assert main(["bench"]) == 1  # neither a grid nor --report
+
+
+# --------------------------------------------------------------------------- report
+def _row(env, variant, noise, seed, score, *, grid="table2", steps=1_000_000,
+         demo=(700.0, 800.0), node="vm"):  # fmt: skip
+    fit = None
+    if variant != "oracle":
+        fit = {"times_s": {"bc": 6.0, "rollouts": 60.0, "reward": 110.0, "export": 4.0,
+                           "total": 180.0},
+               "pair_accuracy": {"train": 0.91, "val": 0.88}, "pearson": 0.975,
+               "spearman": 0.962, "demo_returns": list(demo)}  # fmt: skip
+    return {
+        "cell": f"{env}/{variant}/{noise or '-'}/seed{seed}", "grid": grid, "env_id": env,
+        "variant": variant, "noise": noise, "seed": seed, "timesteps": steps, "fit": fit,
+        "train": {"eval": {"episodes": 10, "true_mean": float(score),
+                           "true_returns": [float(score)] * 10,
+                           "learned_returns": None if fit is None else [42.0] * 10},
+                  "times_s": {"train": 720.0, "eval": 6.0}, "steps_per_s": 1388.9,
+                  "ppo": {"source": f"rl-zoo3 2.9.2 hyperparams/ppo.yml [{env[:-1]}4]"},
+                  "versions": {"gym_drex": "0.1.0"}},
+        "wall_s": 910.0, "host": {"node": node, "cpus": 2},
+        "finished": f"2026-12-13T12:{seed:02d}:00Z",
+    }  # fmt: skip
+
+
+def _write(path, rows, torn: str = ""):
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows) + torn)
+    return path
+
+
+def _section(text: str, title: str) -> str:
+    return text.split(title, 1)[1].split("\n## ", 1)[0]
+
+
+def _table_row(section: str, first_cell: str) -> list[str]:
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if cells and cells[0] == first_cell:
+            return cells
+    raise AssertionError(f"no row {first_cell!r} in:\n{section}")
+
+
+def test_report_all_variants(tmp_path):
+    hc = "HalfCheetah-v5"
+    rows = [_row(hc, "improved", "epsilon", s, 3700 + 100 * s) for s in range(5)]
+    rows += [_row(hc, "drex", "epsilon", s, 1500 + 50 * s) for s in range(5)]
+    rows += [_row(hc, "oracle", None, s, 1600 + 10 * s) for s in range(5)]
+    rows += [_row(hc, "improved", n, s, 500 + s, grid="table2") for n in ("gaussian", "ou")
+             for s in range(3)]  # fmt: skip
+    results = _write(tmp_path / "table2.jsonl", rows, torn='{"cell": "HalfCh')
+    out = write_report([results])
+    assert out == tmp_path / "REPORT-table2.md"
+    assert (tmp_path / "REPORT-table2-returns.png").stat().st_size > 1000
+    text = out.read_text()
+    assert "![true return per variant](REPORT-table2-returns.png)" in text
+
+    t2 = _section(text, "## 1. Table 2")
+    # demonstrator: avg 750, max 800 of its 2 episodes; paper 711 / 844
+    assert _table_row(t2, "demonstrator")[1:4] == ["2 episodes", "750", "800"]
+    assert _table_row(t2, "demonstrator")[7:9] == ["711", "844"]
+    imp = _table_row(t2, "improved")  # seeds 3700..4100: avg 3900, std 158.1 (ddof 1)
+    assert imp[1:7] == ["5", "3900", "4100", "158", "0.04", "5.20"]
+    assert imp[7:11] == ["2060", "2323", "110", f"{2060 / 711:.2f}"]
+    base = _table_row(t2, "baseline D-REX")
+    assert base[1:4] == ["5", "1600", "1700"] and base[7:10] == ["1584", "1809", "128"]
+    oracle = _table_row(t2, "oracle (true reward)")
+    assert oracle[1:3] == ["5", "1620"] and oracle[7] == "—"
+    assert "- improved / demonstrator: 5.20x, goal >= 5.0x: met" in t2
+    assert "goal below the paper's 0.05: met" in t2
+    assert "on the mean: met (higher mean)" in t2
+
+    t3 = _section(text, "## 2. Table 3")
+    assert _table_row(t3, hc)[:9] == [hc, "improved", "epsilon", "5", "3900", "158", "0.04",
+                                      "2060", "110"]  # fmt: skip
+    assert "| improved | ou | 3 | 501 | 1 | 0.00 | 1220 | 938 |" in t3
+
+    cost = _section(text, "## 3. Cost")
+    imp_cost = _table_row(cost, hc)  # the first HalfCheetah row is the improved one
+    # fit 3 min; phases; PPO 12 min; eval 0.1; fit + train 15 min = 0.75x of 20 min
+    assert imp_cost[2:5] == ["improved", "vm (2 CPUs)", "11"]
+    assert imp_cost[5:16] == ["3.00", "0.10", "1.00", "1.83", "0.07", "12.00", "0.10",
+                              "15.00", "0.75x", "0.25x", "1389"]  # fmt: skip
+    assert "rl-zoo3 2.9.2 hyperparams/ppo.yml [HalfCheetah-v4]" in cost
+
+    fid = _section(text, "## 4. Reward fidelity")
+    assert _table_row(fid, f"`{hc}/drex/epsilon/seed4`")[2:8] == [
+        "0.910", "0.880", "0.975", "0.962", "1700", "42.0"]  # fmt: skip
+    assert "/oracle/" not in fid  # nothing was fitted for the oracle
+
+
+def test_report_missing_variants_are_shown(tmp_path):
+    """Hopper has two improved seeds and nothing else: every other planned variant is
+    shown with n = 0, the short one with its n of planned, and the missing cells listed."""
+    grids, results_dir = tmp_path / "grids", tmp_path / "results"
+    grids.mkdir()
+    results_dir.mkdir()
+    (grids / "table2.toml").write_text(
+        (GRIDS / "table2.toml").read_text().replace("../demos/", f"{GRIDS.parent}/demos/")
+    )
+    rows = [_row("Hopper-v5", "improved", "epsilon", s, 900 + s, demo=(1000, 1040))
+            for s in range(2)]  # fmt: skip
+    results = _write(results_dir / "table2.jsonl", rows)
+    text = write_report(results, tmp_path / "out").read_text()  # grids found in ../grids/
+    t2 = _section(text, "## 1. Table 2")
+    hopper = t2.split("### Hopper-v5", 1)[1]
+    assert _table_row(hopper, "improved")[1] == "2 of 5"
+    assert _table_row(hopper, "baseline D-REX")[1] == "n = 0 of 5 (not run)"
+    assert _table_row(hopper, "oracle (true reward)")[1] == "n = 0 of 5 (not run)"
+    assert _table_row(hopper, "baseline D-REX")[7:10] == ["2072", "3023", "1574"]
+    assert "improved vs baseline: not decidable yet" in hopper
+    assert "goal >= 2.5x: **not met**" in hopper  # 900 / 1020 = 0.88x
+    # HalfCheetah is planned but has no result at all: still a section, all n = 0.
+    cheetah = t2.split("### HalfCheetah-v5", 1)[1].split("###", 1)[0]
+    assert _table_row(cheetah, "demonstrator")[1] == "n = 0 (no fitted cell)"
+    for name in ("improved", "baseline D-REX", "oracle (true reward)"):
+        assert _table_row(cheetah, name)[1] == "n = 0 of 5 (not run)"
+    missing = _section(text, "## 5. Planned cells")
+    assert "28 of 30 planned cells have no result yet" in missing
+    assert "- `Hopper-v5/drex/epsilon/seed0` (1M steps)" in missing
+    assert "`Hopper-v5/improved/epsilon/seed0`" not in missing
+    assert (tmp_path / "out" / "REPORT-table2-returns.png").is_file()
+
+
+def test_report_without_grid_files_says_so(tmp_path):
+    results = _write(tmp_path / "r.jsonl", [_row("Hopper-v5", "oracle", None, 0, 1029.0)])
+    text = write_report([results]).read_text()
+    t2 = _section(text, "## 1. Table 2")
+    assert _table_row(t2, "improved")[1] == "n = 0 (not run)"
+    assert _table_row(t2, "baseline D-REX")[1] == "n = 0 (not run)"
+    assert _table_row(t2, "oracle (true reward)")[1:3] == ["1", "1029"]
+    assert "Grid file(s) not found for `table2`" in text
+    assert "the planned cells are unknown" in text
+
+
+def test_report_combines_files_and_budgets(tmp_path):
+    """Two results files (two grids) make one report.md; the same env at two budgets
+    gets a section per budget rather than mixing them."""
+    a = _write(tmp_path / "a.jsonl", [_row("Hopper-v5", "oracle", None, 0, 1000.0)])
+    b = _write(tmp_path / "b.jsonl", [
+        _row("Hopper-v5", "oracle", None, 0, 50.0, grid="tiny", steps=256),
+        _row("Pendulum-v1", "improved", "epsilon", 0, -1300.0, grid="tiny", steps=256,
+             demo=(-430.0, -410.0)),
+    ])  # fmt: skip
+    out = write_report([a, b], tmp_path / "rep", grids=[])
+    assert out == tmp_path / "rep" / "report.md"
+    text = out.read_text()
+    assert "### Hopper-v5 (1M steps)" in text and "### Hopper-v5 (256 steps)" in text
+    pend = text.split("### Pendulum-v1", 1)[1].split("##", 1)[0]
+    assert _table_row(pend, "improved")[6] == "—"  # no ratio against a negative demo avg
+    assert set(PAPER_TABLE2) == {"Hopper", "HalfCheetah"}
+
+
+def test_report_last_duplicate_wins(tmp_path):
+    """A cell run twice (say, again on another machine): the line read last counts."""
+    first = _row("Hopper-v5", "oracle", None, 0, 100.0)
+    again = _row("Hopper-v5", "oracle", None, 0, 200.0, node="gpu-box")
+    a = _write(tmp_path / "a.jsonl", [first])
+    b = _write(tmp_path / "b.jsonl", [again])
+    for files, want in (([a, b], "200"), ([b, a], "100")):
+        text = write_report(files, tmp_path / "rep", grids=[]).read_text()
+        assert _table_row(_section(text, "## 1. Table 2"), "oracle (true reward)")[1:3] == [
+            "1", want]  # fmt: skip
+
+
+def test_report_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="results file not found"):
+        write_report([tmp_path / "nope.jsonl"])
+    with pytest.raises(ValueError, match="at least one results file"):
+        write_report([])
+
+
+def test_cli_report(tmp_path, capsys):
+    results = _write(tmp_path / "r.jsonl", [
+        _row("Pendulum-v1", "oracle", None, 0, -1400.0, grid="tiny", steps=256)])  # fmt: skip
+    assert main(["bench", str(TINY), "--report", str(results),
+                 "--report-dir", str(tmp_path / "out")]) == 0  # fmt: skip
+    out = tmp_path / "out" / "REPORT-tiny.md"
+    assert f"wrote {out}" in capsys.readouterr().out
+    text = out.read_text()
+    assert "1 of 2 planned cells have no result yet" in text  # planned from GRID
+    assert "- `Pendulum-v1/improved/epsilon/seed0` (256 steps)" in text
+    assert main(["bench", "--report", str(tmp_path / "missing.jsonl")]) == 1
