@@ -146,6 +146,13 @@ def test_rerun_skips_done_cells(tiny_run, tmp_path):
     assert results.read_bytes() == before
 
 
+def test_a_changed_budget_is_not_done(tiny_run):
+    """Lines run with another PPO budget do not count as done for this grid."""
+    grid, results, _, _, _ = tiny_run
+    assert done_cells(results, timesteps=grid.timesteps) == {c.key for c in grid.cells()}
+    assert done_cells(results, timesteps=2 * grid.timesteps) == set()
+
+
 def test_torn_last_line_is_rerun(tiny_run, tmp_path):
     """A stop in the middle of the last write: that cell runs again, and its new line
     starts on a line of its own instead of being glued to the torn one."""

@@ -183,10 +183,19 @@ def load_grid(path: str | os.PathLike) -> Grid:
     return grid
 
 
-def done_cells(results: str | os.PathLike) -> set[str]:
+def done_cells(results: str | os.PathLike, *, timesteps: int | None = None) -> set[str]:
     """Keys of the cells already in a results file (a torn last line is ignored).
 
+    With ``timesteps``, only lines run with that PPO budget count, so a grid whose
+    budget was changed reruns its cells instead of taking the old ones as done.
+
     Example:
+        >>> import json, tempfile, pathlib
+        >>> p = pathlib.Path(tempfile.mkdtemp()) / "r.jsonl"
+        >>> _ = p.write_text(json.dumps({"cell": "E/oracle/-/seed0", "timesteps": 256})
+        ...                  + "\\n" + '{"cell": "E/orac')
+        >>> done_cells(p), done_cells(p, timesteps=1000)
+        ({'E/oracle/-/seed0'}, set())
         >>> done_cells("/nonexistent.jsonl")
         set()
     """
@@ -196,8 +205,10 @@ def done_cells(results: str | os.PathLike) -> set[str]:
     keys = set()
     for line in path.read_text().splitlines():
         try:
-            keys.add(json.loads(line)["cell"])
-        except (json.JSONDecodeError, KeyError, TypeError):
+            row = json.loads(line)
+            if timesteps is None or row.get("timesteps") == timesteps:
+                keys.add(row["cell"])
+        except (json.JSONDecodeError, KeyError, TypeError, AttributeError):
             continue  # a line cut short by a stop; the cell simply runs again
     return keys
 
@@ -297,7 +308,7 @@ def run_grid(
     if executor not in ("local", "ray"):
         raise ValueError(f"`executor` should be 'local' or 'ray'. Received {executor!r}")
     results = Path(results)
-    done = done_cells(results)
+    done = done_cells(results, timesteps=grid.timesteps)
     todo = [c for c in grid.cells() if c.key not in done]
     log = log or (lambda msg: None)
     log(f"{len(todo)} of {len(grid.cells())} cells to run")
