@@ -6,14 +6,14 @@
 set -euo pipefail
 build() {  # build NAME DEMOS [extra fit options...]
   local name=$1 demos=$2; shift 2
-  local tmp; tmp=$(mktemp -d)
-  cp "$demos" "$tmp/demos.npz"
-  gym-drex fit "$tmp/demos.npz" -o "models/$name" --seed 0 --force --quiet "$@"
-  cp "$tmp/demos.npz" "models/$name/demos.npz"
-  rm -rf "$tmp"
+  gym-drex fit "$demos" -o "models/$name" --seed 0 --force --quiet "$@"
+  cp "$demos" "models/$name/demos.npz"  # the folder carries the demos it was fit from
   echo "built models/$name"
 }
 want=("$@")
 run() { if [ ${#want[@]} -eq 0 ] || [[ " ${want[*]} " == *" $1 "* ]]; then build "$@"; fi; }
 run halfcheetah benchmarks/demos/halfcheetah.npz
 run hopper benchmarks/demos/hopper.npz
+run walker2d benchmarks/demos/walker2d.npz
+run ant benchmarks/demos/ant.npz
+run pointmaze_umaze_dense benchmarks/demos/pointmaze_umaze_dense.npz --horizon 300
