@@ -21,16 +21,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="run a grid of envs x variants x noise types x seeds (fit + PPO + eval)",
         description="Each finished cell appends one JSON line to the results file; a rerun "
         "skips finished cells, so a stopped grid continues where it left off.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("grid", nargs="?", help="grid TOML file (see benchmarks/grids/)")
     p.add_argument("-r", "--results", default=None,
                    help="results JSONL (default: next to the grid, <grid>.jsonl)")  # fmt: skip
     p.add_argument("--executor", choices=("local", "ray"), default="local",
-                   help="local process pool, or Ray tasks")  # fmt: skip
+                   help="local process pool, or Ray tasks (default: local)")  # fmt: skip
     p.add_argument("--workers", type=int, default=None, help="parallel cells (default: cores)")
     p.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
-    p.add_argument("--workdir", default="runs", help="where fitted models go")
+    p.add_argument("--workdir", default="runs", help="where fitted models go (default: runs)")
     p.add_argument("--report", nargs="+", default=None, metavar="RESULTS",
                    help="render tables and plots from results files instead of running; "
                    "with GRID, its cells are the planned ones (default: the grid files "
