@@ -69,6 +69,13 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, FileExistsError, ImportError, KeyError) as e:
         print(f"gym-drex {args.verb}: error: {e}", file=sys.stderr)
         return 1
+    except Exception as e:
+        import gymnasium
+
+        if not isinstance(e, gymnasium.error.Error):  # a bug: keep the traceback
+            raise
+        print(f"gym-drex {args.verb}: error: {e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

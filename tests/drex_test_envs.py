@@ -33,3 +33,31 @@ if "DrexTestNoisyPendulum-v0" not in gym.registry:
         entry_point="drex_test_envs:make_noisy_pendulum",
         max_episode_steps=200,
     )
+
+
+class DictObs(gym.ObservationWrapper):
+    """Pendulum with a Dict observation, to test Dict spaces through fit and the wrapper."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        box = env.observation_space
+        self.observation_space = gym.spaces.Dict({
+            "angle": gym.spaces.Box(box.low[:2], box.high[:2], dtype=box.dtype),
+            "velocity": gym.spaces.Box(box.low[2:], box.high[2:], dtype=box.dtype),
+        })  # fmt: skip
+
+    def observation(self, obs):
+        return {"angle": obs[:2], "velocity": obs[2:]}
+
+
+def make_dict_pendulum(**kwargs):
+    from gymnasium.envs.classic_control.pendulum import PendulumEnv
+
+    return DictObs(PendulumEnv(**kwargs))
+
+
+if "DrexTestDictPendulum-v0" not in gym.registry:
+    gym.register(
+        "DrexTestDictPendulum-v0", entry_point="drex_test_envs:make_dict_pendulum",
+        max_episode_steps=200,
+    )  # fmt: skip

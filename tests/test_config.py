@@ -38,7 +38,9 @@ def test_round_trip():
     [({"eta": 1.0}, "eta"), ({"gamma": 0}, "gamma"), ({"clip": -1.0}, "clip"),
      ({"noise": "pink"}, "noise"), ({"snippet_length": 2000}, "snippet_length"),
      ({"noise_levels": 1}, "noise_levels"), ({"max_noise": 1.0}, "max_noise"),
-     ({"n_pairs": 0}, "n_pairs"), ({"noise_margin": 0.99}, "noise_margin")],
+     ({"n_pairs": 0}, "n_pairs"), ({"noise_margin": 0.99}, "noise_margin"),
+     ({"noise_margin": 0.0}, "noise_margin"), ({"seed": -1}, "seed"),
+     ({"noise_levels": 4.0}, "noise_levels"), ({"reward_patience": 0}, "reward_patience")],
 )  # fmt: skip
 def test_bad_values_name_the_knob(kw, name):
     with pytest.raises(ValueError, match=f"`{name}`"):

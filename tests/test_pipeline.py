@@ -70,15 +70,47 @@ def test_other_seed_other_model(demos, fitted):
     assert not np.allclose(other.predict(FIXED), fitted.predict(FIXED))
 
 
-def test_ground_truth_reward_is_never_used(demos, fitted):
-    """Fitting where every env reward is replaced by noise gives the same model."""
+@pytest.mark.parametrize("preset", ["improved", "drex"])
+def test_ground_truth_reward_is_never_used(demos, preset):
+    """Fitting where every env reward, and every demo reward, is replaced by noise gives
+    the same reward as fitting on the real rewards: the ONNX graphs are identical but for
+    the env id in their metadata."""
+    import dataclasses
+
     import drex_test_envs  # noqa: F401  (registers DrexTestNoisyPendulum-v0)
 
+    cfg = FitConfig.from_dict({**tiny_config().to_dict(), **_preset_fields(preset)})
+    clean = gym_drex.fit(demos, config=cfg)
+    noise = np.random.default_rng(7).normal(size=demos.rews.shape) * 1000
+    noisy_demos = dataclasses.replace(demos, rews=noise)
     with pytest.warns(UserWarning, match="env_id"):
-        noisy = gym_drex.fit(demos, env_id="DrexTestNoisyPendulum-v0", config=tiny_config())
-    assert np.array_equal(noisy.predict(FIXED), fitted.predict(FIXED))
+        noisy = gym_drex.fit(noisy_demos, env_id="DrexTestNoisyPendulum-v0", config=cfg)
+    assert np.array_equal(noisy.predict(FIXED), clean.predict(FIXED))
+    assert _graph(noisy.onnx_bytes) == _graph(clean.onnx_bytes)
     # ... while the report, which does read the env reward, sees the noise.
-    assert noisy.report["held_out"]["per_level"] != fitted.report["held_out"]["per_level"]
+    assert noisy.report["held_out"]["per_level"] != clean.report["held_out"]["per_level"]
+
+
+def _graph(data: bytes) -> bytes:
+    import onnx
+
+    proto = onnx.load_from_string(data)
+    del proto.metadata_props[:]
+    return proto.SerializeToString()
+
+
+def test_validation_pairs_use_rollouts_training_pairs_do_not(demos, monkeypatch):
+    seen = {}
+    real = pipeline.train_reward
+
+    def spy(bank, train_pairs, val_pairs, **kw):
+        seen["train"] = set(train_pairs.ri) | set(train_pairs.rj)
+        seen["val"] = set(val_pairs.ri) | set(val_pairs.rj)
+        return real(bank, train_pairs, val_pairs, **kw)
+
+    monkeypatch.setattr(pipeline, "train_reward", spy)
+    gym_drex.fit(demos, config=tiny_config())
+    assert seen["val"] and seen["train"] and not (seen["train"] & seen["val"])
 
 
 @pytest.mark.parametrize("preset", ["improved", "drex"])
@@ -159,6 +191,16 @@ def test_fit_from_a_file_and_module_env_id(demos, tmp_path):
 def test_default_model_id():
     assert pipeline.default_model_id("HalfCheetah-v5") == "DREX-HalfCheetah-v0"
     assert pipeline.default_model_id("pkg.mod:ns/Thing-v12") == "DREX-Thing-v0"
+
+
+def test_cli_misspelt_env_is_a_one_line_error(demos, tmp_path, capsys):
+    from gym_drex.cli import main
+
+    path = tmp_path / "demos.npz"
+    demos.save(path)
+    assert main(["fit", str(path), "-o", str(tmp_path / "o"), "--env", "Pendulm-v1"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("gym-drex fit: error:") and "Pendulum" in err
 
 
 def test_cli_fit_end_to_end(demos, tmp_path):

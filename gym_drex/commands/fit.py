@@ -68,7 +68,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="learn a reward model from demonstrations (D-REX)",
         description="Behaviour cloning, noise injection, automatic ranking and reward "
         "learning; writes model.onnx, card.json, report.json and report.png to -o DIR.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("demos", help="demos.npz file (see the README for the schema)")
     p.add_argument("-o", "--out", required=True, help="output model folder")
@@ -90,20 +89,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model-id", default=None, help="registered id (default: DREX-<Name>-v0)")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bars or summary")
-    knobs = p.add_argument_group("knobs (default: the preset's value)")
+    knobs = p.add_argument_group("knobs (default: the preset's value; improved shown)")
     for f in dataclasses.fields(FitConfig):
         if f.name in _EXPLICIT:
             continue
         flag = "--" + f.name.replace("_", "-")
         tp = _field_type(f)
+        shown = f.default if not isinstance(f.default, tuple) else ",".join(map(str, f.default))
+        text = f"{f.metadata['help']} [improved: {shown}]"
         if tp is bool:
             knobs.add_argument(flag, action=argparse.BooleanOptionalAction, default=None,
-                               help=f.metadata["help"])  # fmt: skip
+                               help=text)  # fmt: skip
         else:
             choices = list(typing.get_args(tp)) if typing.get_origin(tp) is typing.Literal else None
             knobs.add_argument(flag, type=_converter(f.name, tp), default=None, choices=choices,
                                metavar=None if choices else f.name.upper(),
-                               help=f.metadata["help"])  # fmt: skip
+                               help=text)  # fmt: skip
     p.set_defaults(func=run)
 
 

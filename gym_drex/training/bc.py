@@ -92,7 +92,7 @@ class BCPolicy(nn.Module):
         """Greedy actions for a numpy batch ``(N, obs_dim)``."""
         out = self(torch.as_tensor(obs, dtype=torch.float32))
         if self.discrete:
-            return out.argmax(-1).numpy()
+            return out.argmax(-1).numpy() + int(self.act_space.start)
         shape = self.act_space.shape
         return out.numpy().astype(self.act_space.dtype).reshape(len(obs), *shape)
 
@@ -148,7 +148,10 @@ def train_bc(
     std = obs.std(0) + 1e-6
     policy = BCPolicy(obs_space, act_space, mean, std, hidden)
     discrete = policy.discrete
-    y = np.asarray(acts).reshape(n) if discrete else np.asarray(acts, np.float32).reshape(n, -1)
+    if discrete:  # class indices 0..n-1, whatever the space's start
+        y = np.asarray(acts).reshape(n) - int(act_space.start)
+    else:
+        y = np.asarray(acts, np.float32).reshape(n, -1)
     perm = rng.permutation(n)
     n_val = max(1, int(round(val_fraction * n)))
     val_idx, tr_idx = perm[:n_val], perm[n_val:]

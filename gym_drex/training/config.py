@@ -57,7 +57,9 @@ class FitConfig:
     )
     noise_levels: int = _f(20, "Number of noise levels, evenly spaced in [0, max_noise].")
     max_noise: float = _f(0.95, "Highest noise level (levels run from 0 to this, just under 1).")
-    rollouts_per_level: int = _f(5, "Training rollouts per noise level.")
+    rollouts_per_level: int = _f(
+        5, "Rollouts per noise level (the last of each level gives the validation pairs)."
+    )
     eval_rollouts_per_level: int = _f(2, "Held-out rollouts per level, for the correlation report.")
     horizon: int = _f(1000, "Rollout length in steps (the cap in variable-horizon mode).")
     fixed_horizon: bool = _f(
@@ -104,20 +106,33 @@ class FitConfig:
             if not ok:
                 raise ValueError(f"`{name}` should be {want}. Received {getattr(self, name)!r}")
 
+        int_fields = (
+            "seed", "noise_levels", "rollouts_per_level", "eval_rollouts_per_level", "horizon",
+            "snippet_length", "n_pairs", "n_val_pairs", "ensemble_size", "reward_batch_size",
+            "reward_max_epochs", "reward_patience", "bc_batch_size", "bc_max_epochs",
+            "bc_patience", "n_envs", "torch_threads",
+        )  # fmt: skip
+        for name in int_fields:
+            v = getattr(self, name)
+            check(isinstance(v, int) and not isinstance(v, bool), name, "an integer")
+        check(self.seed >= 0, "seed", "a non-negative integer")
+        check(self.bc_patience >= 1, "bc_patience", "at least 1")
+        check(self.reward_patience >= 1, "reward_patience", "at least 1")
+        check(self.reward_min_delta >= 0, "reward_min_delta", ">= 0")
         check(self.noise in NOISE_TYPES, "noise", f"one of {NOISE_TYPES}")
         check(self.output in ("tanh", "linear"), "output", "'tanh' or 'linear'")
         check(0 <= self.eta < 1, "eta", "in [0, 1)")
         check(0 < self.gamma <= 1, "gamma", "in (0, 1]")
         check(self.clip is None or self.clip > 0, "clip", "positive or None")
         check(0 <= self.max_noise < 1, "max_noise", "in [0, 1)")
-        check(0 <= self.noise_margin < 1, "noise_margin", "in [0, 1)")
+        check(0 < self.noise_margin < 1, "noise_margin", "in (0, 1)")
         check(0 < self.bc_val_fraction < 1, "bc_val_fraction", "in (0, 1)")
         for name in (
             "noise_levels", "rollouts_per_level", "horizon", "snippet_length", "n_pairs",
             "n_val_pairs", "ensemble_size", "reward_batch_size", "reward_max_epochs",
             "bc_batch_size", "bc_max_epochs", "torch_threads",
         ):  # fmt: skip
-            check(int(getattr(self, name)) >= 1, name, "a positive integer")
+            check(getattr(self, name) >= 1, name, "a positive integer")
         check(self.noise_levels >= 2, "noise_levels", "at least 2")
         check(self.eval_rollouts_per_level >= 0, "eval_rollouts_per_level", ">= 0")
         check(self.n_envs >= 0, "n_envs", ">= 0")

@@ -26,7 +26,7 @@ from gym_drex.demos import Demonstrations
 from gym_drex.training.bc import train_bc
 from gym_drex.training.config import FitConfig
 from gym_drex.training.export import check_parity, save_onnx, to_onnx
-from gym_drex.training.preferences import SnippetBank, sample_pairs
+from gym_drex.training.preferences import SnippetBank, _flat_actions, sample_pairs
 from gym_drex.training.report import fidelity, plot_report
 from gym_drex.training.reward_net import RewardEnsemble, train_reward
 from gym_drex.training.rollouts import Rollout, collect_rollouts, env_spec
@@ -158,12 +158,17 @@ def fit(
         A :class:`FitResult`.
 
     Example:
-        >>> from gym_drex.testing import pendulum_demos  # doctest: +SKIP
-        >>> cfg = FitConfig(noise_levels=3, rollouts_per_level=2, horizon=60,
-        ...                 snippet_length=20, n_pairs=100, n_val_pairs=20)  # doctest: +SKIP
-        >>> result = fit(pendulum_demos(), config=cfg, out_dir="pendulum-model")  # doctest: +SKIP
-        >>> sorted(p.name for p in result.out_dir.iterdir())  # doctest: +SKIP
+        >>> import tempfile, pathlib
+        >>> cfg = FitConfig(noise_levels=3, rollouts_per_level=2, eval_rollouts_per_level=1,
+        ...                 horizon=40, snippet_length=10, n_pairs=50, n_val_pairs=10,
+        ...                 reward_hidden=(8,), bc_hidden=(8,), bc_max_epochs=2,
+        ...                 reward_max_epochs=1)
+        >>> out = pathlib.Path(tempfile.mkdtemp()) / "pendulum-model"
+        >>> result = fit("tests/data/pendulum_demos.npz", config=cfg, out_dir=out)
+        >>> sorted(p.name for p in result.out_dir.iterdir())
         ['card.json', 'model.onnx', 'report.json', 'report.png']
+        >>> result.card["id"], result.predict(np.zeros((2, 3))).shape
+        ('DREX-Pendulum-v0', (2,))
 
     Raises:
         FileExistsError: if ``out_dir`` exists and ``force`` is false (checked first).
@@ -185,6 +190,11 @@ def fit(
         demos.validate(probe, min_length=1)
     finally:
         probe.close()
+    if config.noise != "epsilon" and not isinstance(act_space, gym.spaces.Box):
+        raise ValueError(
+            f"`noise` {config.noise!r} needs a Box action space; {env_id} has "
+            f"{type(act_space).__name__} actions, so use noise='epsilon' (--noise epsilon)"
+        )
     model_id = model_id or default_model_id(env_id)
     bar = _Progress(progress)
     times: dict[str, float] = {}
@@ -225,11 +235,16 @@ def fit(
 
         # 3. Automatic ranking: less noise is better; equal-length snippet pairs.
         t = time.perf_counter()
-        bank = SnippetBank(rollouts, use_action=config.use_action)
+        bank = SnippetBank(rollouts, use_action=config.use_action, act_space=act_space)
         rng = np.random.default_rng([config.seed, 2])
         pair_kw = dict(snippet_length=config.snippet_length, margin=config.noise_margin, rng=rng)
-        train_pairs = sample_pairs(bank.levels, bank.lengths, n_pairs=config.n_pairs, **pair_kw)
-        val_pairs = sample_pairs(bank.levels, bank.lengths, n_pairs=config.n_val_pairs, **pair_kw)
+        # Validation pairs come from rollouts no training pair uses (the last rollout of
+        # each level), so early stopping and the reported accuracy are out of sample.
+        is_val = _validation_rollouts(len(rollouts), config.rollouts_per_level)
+        lengths_tr = np.where(is_val, 0, bank.lengths)
+        lengths_va = np.where(is_val, bank.lengths, 0)
+        train_pairs = sample_pairs(bank.levels, lengths_tr, n_pairs=config.n_pairs, **pair_kw)
+        val_pairs = sample_pairs(bank.levels, lengths_va, n_pairs=config.n_val_pairs, **pair_kw)
 
         # 4. Reward learning (T-REX loss with the improvements of FitConfig).
         bar.phase("3/4 reward learning", config.reward_max_epochs)
@@ -277,8 +292,8 @@ def fit(
         times["export"] = time.perf_counter() - t
 
         # 6. Report: true reward used here, for the first and only time.
-        fid = _fidelity(learned.reward, held_out, uses_action)
-        train_fid = _fidelity(learned.reward, rollouts, uses_action)
+        fid = _fidelity(learned.reward, held_out, uses_action, act_space)
+        train_fid = _fidelity(learned.reward, rollouts, uses_action, act_space)
     bar.close()
     times["total"] = sum(times.values())
     demo_returns = None if demos.returns is None else [float(r) for r in demos.returns]
@@ -347,18 +362,42 @@ def fit(
     return FitResult(written, _clean(report), _clean(card), learned.reward, data)
 
 
+def _validation_rollouts(n: int, per_level: int) -> np.ndarray:
+    """Mask of the rollouts kept for validation pairs: the last of each level.
+
+    With a single rollout per level there is nothing to hold out, and validation
+    pairs share rollouts with training pairs (a warning says so).
+    """
+    mask = np.zeros(n, bool)
+    if per_level >= 2:
+        mask[per_level - 1 :: per_level] = True
+    else:
+        import warnings
+
+        warnings.warn(
+            "`rollouts_per_level` is 1, so validation pairs share rollouts with training "
+            "pairs; use 2 or more for out-of-sample validation",
+            stacklevel=3,
+        )
+        mask[:] = False
+    return mask
+
+
 def _nonnegative_offset(reward: RewardEnsemble, bank: SnippetBank, output: str) -> float:
     """The constant that makes the reward >= 0: 1 for tanh, else minus the smallest
     reward over the rollouts' observations (so >= 0 wherever the rollouts went)."""
     if output == "tanh":
         return 1.0
+    real = np.arange(bank.obs.shape[1])[None, :] < bank.lengths[:, None]  # no padding
     with torch.no_grad():
-        obs = torch.as_tensor(bank.obs.reshape(-1, bank.obs.shape[-1]))
-        act = None if bank.acts is None else torch.as_tensor(bank.acts.reshape(len(obs), -1))
+        obs = torch.as_tensor(bank.obs[real])
+        act = None if bank.acts is None else torch.as_tensor(bank.acts[real])
         return float(-(reward(obs, act) - reward.offset).min())
 
 
-def _fidelity(reward: RewardEnsemble, rollouts: list[Rollout], uses_action: bool) -> dict[str, Any]:
+def _fidelity(
+    reward: RewardEnsemble, rollouts: list[Rollout], uses_action: bool, act_space=None
+) -> dict[str, Any]:
     if not rollouts:
         nan = float("nan")
         return {"pearson": nan, "spearman": nan, "n_trajectories": 0, "per_level": [],
@@ -368,7 +407,7 @@ def _fidelity(reward: RewardEnsemble, rollouts: list[Rollout], uses_action: bool
         for r in rollouts:
             n = len(r.acts)
             o = torch.as_tensor(r.obs[1 : n + 1])
-            a = torch.as_tensor(r.acts.reshape(n, -1).astype(np.float32)) if uses_action else None
+            a = torch.as_tensor(_flat_actions(act_space, r.acts[:n])) if uses_action else None
             learned.append(float(reward(o, a).sum()))
     learned = np.array(learned)
     true = np.array([r.true_return for r in rollouts])

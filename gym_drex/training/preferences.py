@@ -17,6 +17,14 @@ from gym_drex.training.rollouts import Rollout
 __all__ = ["Pairs", "sample_pairs", "discounted_sum", "preference_loss", "SnippetBank"]
 
 
+def _flat_actions(act_space, acts: np.ndarray) -> np.ndarray:
+    if act_space is None:
+        return np.asarray(acts, np.float32).reshape(len(acts), -1)
+    from gym_drex.demos import flatten_batch
+
+    return np.asarray(flatten_batch(act_space, acts), np.float32).reshape(len(acts), -1)
+
+
 class SnippetBank:
     """The next-observations (and actions) of all rollouts, padded into one array.
 
@@ -28,7 +36,9 @@ class SnippetBank:
         [[[4.0, 5.0], [6.0, 7.0]]]
     """
 
-    def __init__(self, rollouts: list[Rollout], use_action: bool = False) -> None:
+    def __init__(
+        self, rollouts: list[Rollout], use_action: bool = False, act_space=None
+    ) -> None:
         # Usable steps: the whole (possibly padded) horizon in fixed-horizon mode, the
         # real episode otherwise; both equal len(acts).
         self.lengths = np.array([len(r.acts) for r in rollouts], np.int64)
@@ -40,10 +50,11 @@ class SnippetBank:
             self.obs[k, : self.lengths[k]] = r.obs[1 : self.lengths[k] + 1]  # s', not s
         self.acts = None
         if use_action:
-            a_dim = int(np.prod(rollouts[0].acts.shape[1:])) or 1
-            self.acts = np.zeros((len(rollouts), h, a_dim), np.float32)
-            for k, r in enumerate(rollouts):
-                self.acts[k, : self.lengths[k]] = r.acts.reshape(len(r.acts), -1)
+            # Flattened as the runtime wrapper flattens them (one-hot for Discrete).
+            flat = [_flat_actions(act_space, r.acts[:n]) for n, r in zip(self.lengths, rollouts)]
+            self.acts = np.zeros((len(rollouts), h, flat[0].shape[1]), np.float32)
+            for k, a in enumerate(flat):
+                self.acts[k, : self.lengths[k]] = a
 
     def gather(
         self, rollout: np.ndarray, start: np.ndarray, length: int
@@ -105,7 +116,8 @@ def sample_pairs(
     levels = np.asarray(levels, np.float64)
     usable = np.flatnonzero(np.asarray(lengths) >= snippet_length)
     a, b = np.meshgrid(usable, usable, indexing="ij")
-    ok = (levels[b] - levels[a]) >= margin - 1e-9  # a strictly less noisy than b
+    diff = levels[b] - levels[a]
+    ok = (diff > 0) & (diff >= margin - 1e-9)  # a strictly less noisy than b
     cand_i, cand_j = a[ok], b[ok]
     if len(cand_i) == 0:
         raise ValueError(

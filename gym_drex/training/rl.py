@@ -226,7 +226,9 @@ def evaluate_policy(
                 obs, r, term, trunc, _ = env.step(action)
                 ret += float(r)
                 if rm is not None:
-                    lret += float(rm(flatten_obs(env.observation_space, obs)[None])[0])
+                    s = flatten_obs(env.observation_space, obs)[None]
+                    a = flatten_obs(env.action_space, action)[None] if rm.uses_action else None
+                    lret += float(rm(s, a)[0])
                 n += 1
                 done = term or trunc
             true.append(ret)
@@ -279,7 +281,10 @@ def train_policy(
     venv = make_vec_env(target.make, n_envs=info["n_envs"], seed=seed)
     if info["normalize"]:
         venv = VecNormalize(venv, gamma=kwargs.get("gamma", 0.99), **info["normalize"])
-    model = PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=0, **kwargs)
+    dict_obs = isinstance(venv.observation_space, gym.spaces.Dict)
+    policy = "MultiInputPolicy" if dict_obs else "MlpPolicy"
+    info["policy"] = policy
+    model = PPO(policy, venv, seed=seed, device="cpu", verbose=0, **kwargs)
     model.learn(total_timesteps=timesteps, progress_bar=progress)
     t_train = time.perf_counter() - t0
     normalizer = venv if isinstance(venv, VecNormalize) else None

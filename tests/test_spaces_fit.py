@@ -1,0 +1,82 @@
+"""Fits beyond Box observations and state-only rewards: Dict observations, Discrete
+actions, action-dependent rewards; each checked end to end against the runtime."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from fit_helpers import tiny_config
+
+import gym_drex
+from gym_drex import Demonstrations, LearnedRewardWrapper, RewardModel
+from gym_drex.training.bc import train_bc
+from gym_drex.training.rl import resolve_target, train_policy
+
+
+def record(env_id, policy, n=2, steps=80):
+    env = gym.make(env_id)
+    eps = []
+    for i in range(n):
+        o, _ = env.reset(seed=i)
+        obs, acts = [o], []
+        for _ in range(steps):
+            a = policy(o)
+            o, _, term, trunc, _ = env.step(a)
+            obs.append(o)
+            acts.append(a)
+            if term or trunc:
+                break
+        if isinstance(obs[0], dict):
+            obs = {k: np.stack([x[k] for x in obs]) for k in obs[0]}
+        eps.append({"obs": obs, "acts": np.array(acts)})
+    kw = {"obs_space": env.observation_space} if isinstance(env.observation_space, gym.spaces.Dict) else {}
+    return Demonstrations.from_episodes(env_id, eps, **kw)
+
+
+def test_dict_observations_fit_and_wrap(tmp_path):
+    import drex_test_envs  # noqa: F401
+
+    demos = record("DrexTestDictPendulum-v0",
+                   lambda o: np.clip(-2 * o["angle"][1:2] - 0.5 * o["velocity"], -2, 2))  # fmt: skip
+    assert demos.obs_space["type"] == "Dict"
+    res = gym_drex.fit(demos, config=tiny_config(), out_dir=tmp_path / "m")
+    env = LearnedRewardWrapper(gym.make("DrexTestDictPendulum-v0"), res.model_path)
+    env.reset(seed=0)
+    obs, r, *_ = env.step(np.array([0.3], np.float32))
+    flat = gym.spaces.flatten(env.observation_space, obs)[None]
+    assert r == pytest.approx(float(res.predict(flat)[0]), abs=1e-5)
+
+
+def test_discrete_actions_with_an_action_dependent_reward(tmp_path):
+    demos = record("CartPole-v1", lambda o: int(o[2] + 0.5 * o[3] > 0), steps=120)
+    cfg = tiny_config(use_action=True, horizon=100)
+    res = gym_drex.fit(demos, config=cfg, out_dir=tmp_path / "m")
+    model = RewardModel.load(res.out_dir)
+    assert model.uses_action and model.act_dim == 2  # one-hot, as the wrapper flattens
+    env = LearnedRewardWrapper(gym.make("CartPole-v1"), model)
+    env.reset(seed=0)
+    obs, r, *_ = env.step(1)
+    assert r == pytest.approx(float(res.predict(obs[None], np.array([[0.0, 1.0]]))[0]), abs=1e-5)
+
+
+def test_gaussian_noise_on_discrete_actions_is_refused_before_training():
+    demos = record("CartPole-v1", lambda o: int(o[2] > 0), steps=60)
+    with pytest.raises(ValueError, match="`noise` 'gaussian' needs a Box action space"):
+        gym_drex.fit(demos, config=tiny_config(noise="gaussian"))
+
+
+def test_action_dependent_model_through_train(tmp_path):
+    from fit_helpers import pendulum_demos
+
+    res = gym_drex.fit(pendulum_demos(), config=tiny_config(use_action=True), out_dir=tmp_path / "m")
+    rec = train_policy(resolve_target(str(res.out_dir)), timesteps=128, eval_episodes=1)
+    assert len(rec["eval"]["learned_returns"]) == 1
+
+
+def test_bc_on_discrete_with_a_start_offset():
+    space = gym.spaces.Discrete(3, start=1)
+    x = np.random.default_rng(0).normal(size=(300, 2)).astype(np.float32)
+    y = np.where(x[:, 0] > 0, 3, 1)
+    res = train_bc(x, y, gym.spaces.Box(-9, 9, (2,)), space, hidden=(16,), batch_size=32,
+                   max_epochs=30, rng=np.random.default_rng(0))  # fmt: skip
+    acts = res.policy.act(x)
+    assert set(np.unique(acts)) <= {1, 2, 3} and (acts == y).mean() > 0.9
