@@ -28,15 +28,18 @@ def record(env_id, policy, n=2, steps=80):
         if isinstance(obs[0], dict):
             obs = {k: np.stack([x[k] for x in obs]) for k in obs[0]}
         eps.append({"obs": obs, "acts": np.array(acts)})
-    kw = {"obs_space": env.observation_space} if isinstance(env.observation_space, gym.spaces.Dict) else {}
+    is_dict = isinstance(env.observation_space, gym.spaces.Dict)
+    kw = {"obs_space": env.observation_space} if is_dict else {}
     return Demonstrations.from_episodes(env_id, eps, **kw)
 
 
 def test_dict_observations_fit_and_wrap(tmp_path):
     import drex_test_envs  # noqa: F401
 
-    demos = record("DrexTestDictPendulum-v0",
-                   lambda o: np.clip(-2 * o["angle"][1:2] - 0.5 * o["velocity"], -2, 2))  # fmt: skip
+    def policy(o):
+        return np.clip(-2 * o["angle"][1:2] - 0.5 * o["velocity"], -2, 2)
+
+    demos = record("DrexTestDictPendulum-v0", policy)
     assert demos.obs_space["type"] == "Dict"
     res = gym_drex.fit(demos, config=tiny_config(), out_dir=tmp_path / "m")
     env = LearnedRewardWrapper(gym.make("DrexTestDictPendulum-v0"), res.model_path)
@@ -67,7 +70,8 @@ def test_gaussian_noise_on_discrete_actions_is_refused_before_training():
 def test_action_dependent_model_through_train(tmp_path):
     from fit_helpers import pendulum_demos
 
-    res = gym_drex.fit(pendulum_demos(), config=tiny_config(use_action=True), out_dir=tmp_path / "m")
+    cfg = tiny_config(use_action=True)
+    res = gym_drex.fit(pendulum_demos(), config=cfg, out_dir=tmp_path / "m")
     rec = train_policy(resolve_target(str(res.out_dir)), timesteps=128, eval_episodes=1)
     assert len(rec["eval"]["learned_returns"]) == 1
 
