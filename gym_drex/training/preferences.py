@@ -51,7 +51,8 @@ class SnippetBank:
         self.acts = None
         if use_action:
             # Flattened as the runtime wrapper flattens them (one-hot for Discrete).
-            flat = [_flat_actions(act_space, r.acts[:n]) for n, r in zip(self.lengths, rollouts, strict=True)]
+            pairs = zip(self.lengths, rollouts, strict=True)
+            flat = [_flat_actions(act_space, r.acts[:n]) for n, r in pairs]
             self.acts = np.zeros((len(rollouts), h, flat[0].shape[1]), np.float32)
             for k, a in enumerate(flat):
                 self.acts[k, : self.lengths[k]] = a
