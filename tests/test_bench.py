@@ -402,3 +402,29 @@ def test_cli_report(tmp_path, capsys):
     assert "1 of 2 planned cells have no result yet" in text  # planned from GRID
     assert "- `Pendulum-v1/improved/epsilon/seed0` (256 steps)" in text
     assert main(["bench", "--report", str(tmp_path / "missing.jsonl")]) == 1
+
+
+def test_changed_fit_table_or_demos_reruns_cells(tmp_path):
+    """A line whose fingerprint no longer matches the grid does not count as done."""
+    import json
+
+    from gym_drex.training.bench import Grid, done_cells
+
+    demos = tmp_path / "d.npz"
+    demos.write_bytes(b"one")
+    grid = Grid(name="g", envs=["Pendulum-v1"], variants=["improved", "oracle"],
+                noise=["epsilon"], seeds=[0], timesteps=64, demos={"Pendulum-v1": str(demos)},
+                fit={"n_pairs": 10})  # fmt: skip
+    fit_cell, oracle_cell = grid.cells()
+    results = tmp_path / "r.jsonl"
+    lines = [{"cell": c.key, "timesteps": 64, "fingerprint": grid.fingerprint(c)}
+             for c in (fit_cell, oracle_cell)]  # fmt: skip
+    lines.append({"cell": "Pendulum-v1/drex/epsilon/seed0", "timesteps": 64})  # no print
+    results.write_text("".join(json.dumps(x) + "\n" for x in lines))
+    prints = {c.key: grid.fingerprint(c) for c in grid.cells()}
+    assert done_cells(results, timesteps=64, fingerprints=prints) == {
+        fit_cell.key, oracle_cell.key, "Pendulum-v1/drex/epsilon/seed0"}
+    demos.write_bytes(b"two")  # new demos: the fitted cell reruns, the oracle does not
+    prints = {c.key: grid.fingerprint(c) for c in grid.cells()}
+    assert fit_cell.key not in done_cells(results, timesteps=64, fingerprints=prints)
+    assert oracle_cell.key in done_cells(results, timesteps=64, fingerprints=prints)

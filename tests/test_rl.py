@@ -56,6 +56,7 @@ def test_train_policy_record(pendulum_model, tmp_path):
     ev = rec["eval"]
     assert ev["episodes"] == 2 and len(ev["true_returns"]) == 2 and len(ev["learned_returns"]) == 2
     assert rec["variant"] == "learned" and rec["ppo"]["source"].startswith("rl-zoo3")
+    assert rec["reward_card"]["id"] == "DREX-Pendulum-v0" and rec["reward_card"]["fit_config"]
     for k in ("gym_drex", "gymnasium", "stable_baselines3", "torch"):
         assert k in rec["versions"]
     with pytest.raises(ValueError, match="`timesteps`"):

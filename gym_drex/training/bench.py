@@ -26,7 +26,7 @@ try:
 except ImportError:  # Python 3.10
     import tomli as tomllib
 
-__all__ = ["Grid", "Cell", "load_grid", "done_cells", "run_cell", "run_grid"]
+__all__ = ["Grid", "Cell", "load_grid", "done_cells", "run_cell", "run_grid", "read_results"]
 
 VARIANTS = ("improved", "drex", "oracle")
 
@@ -42,6 +42,12 @@ class Cell:
 
     @property
     def key(self) -> str:
+        """``env/variant/noise/seedN``, the cell's id in the results file.
+
+        Example:
+            >>> Cell("Hopper-v5", "oracle", None, 3).key
+            'Hopper-v5/oracle/-/seed3'
+        """
         return f"{self.env_id}/{self.variant}/{self.noise or '-'}/seed{self.seed}"
 
 
@@ -82,7 +88,34 @@ class Grid:
                     out.extend(Cell(env, variant, n, seed) for n in noises)
         return out
 
+    def fingerprint(self, cell: Cell) -> str:
+        """A short hash of what a cell's result depends on besides its key and budget:
+        the ``[fit]`` table, the evaluation episodes and the demos file's contents.
+
+        Example:
+            >>> g = Grid(name="t", envs=["Pendulum-v1"], variants=["oracle"], noise=[],
+            ...          seeds=[0], timesteps=256, demos={})
+            >>> len(g.fingerprint(g.cells()[0]))
+            16
+        """
+        import hashlib
+
+        parts: dict[str, Any] = {"fit": self.fit, "eval_episodes": self.eval_episodes}
+        if cell.variant != "oracle":
+            from gym_drex.store import sha256_file
+
+            parts["demos_sha256"] = sha256_file(self.demos_path(cell.env_id))
+        blob = json.dumps(parts, sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
     def demos_path(self, env_id: str) -> Path:
+        """The demos file of ``env_id``, relative paths taken from the grid file's folder.
+
+        Example:
+            >>> Grid(name="t", envs=[], variants=[], noise=[], seeds=[], timesteps=1,
+            ...      demos={"E-v0": "/d/e.npz"}).demos_path("E-v0").as_posix()
+            '/d/e.npz'
+        """
         if env_id not in self.demos:
             raise ValueError(f"`demos` in the grid file has no entry for {env_id!r}")
         p = Path(self.demos[env_id])
@@ -183,11 +216,19 @@ def load_grid(path: str | os.PathLike) -> Grid:
     return grid
 
 
-def done_cells(results: str | os.PathLike, *, timesteps: int | None = None) -> set[str]:
+def done_cells(
+    results: str | os.PathLike,
+    *,
+    timesteps: int | None = None,
+    fingerprints: dict[str, str] | None = None,
+) -> set[str]:
     """Keys of the cells already in a results file (a torn last line is ignored).
 
     With ``timesteps``, only lines run with that PPO budget count, so a grid whose
-    budget was changed reruns its cells instead of taking the old ones as done.
+    budget was changed reruns its cells instead of taking the old ones as done. With
+    ``fingerprints`` (cell key -> :meth:`Grid.fingerprint`), a line whose recorded
+    fingerprint differs (the grid's ``[fit]`` table, evaluation or demos file changed)
+    does not count either; lines written before fingerprints existed still do.
 
     Example:
         >>> import json, tempfile, pathlib
@@ -206,8 +247,12 @@ def done_cells(results: str | os.PathLike, *, timesteps: int | None = None) -> s
     for line in path.read_text().splitlines():
         try:
             row = json.loads(line)
-            if timesteps is None or row.get("timesteps") == timesteps:
-                keys.add(row["cell"])
+            if timesteps is not None and row.get("timesteps") != timesteps:
+                continue
+            fp = row.get("fingerprint")
+            if fingerprints is not None and fp is not None and fp != fingerprints.get(row["cell"]):
+                continue
+            keys.add(row["cell"])
         except (json.JSONDecodeError, KeyError, TypeError, AttributeError):
             continue  # a line cut short by a stop; the cell simply runs again
     return keys
@@ -251,6 +296,7 @@ def run_cell(cell: Cell, grid: Grid, workdir: str) -> dict[str, Any]:
         "noise": cell.noise,
         "seed": cell.seed,
         "timesteps": grid.timesteps,
+        "fingerprint": grid.fingerprint(cell),
         "fit": fit_info,
         "train": record,
         "wall_s": round(time.perf_counter() - t0, 1),
@@ -308,7 +354,8 @@ def run_grid(
     if executor not in ("local", "ray"):
         raise ValueError(f"`executor` should be 'local' or 'ray'. Received {executor!r}")
     results = Path(results)
-    done = done_cells(results, timesteps=grid.timesteps)
+    prints = {c.key: grid.fingerprint(c) for c in grid.cells()}
+    done = done_cells(results, timesteps=grid.timesteps, fingerprints=prints)
     todo = [c for c in grid.cells() if c.key not in done]
     log = log or (lambda msg: None)
     log(f"{len(todo)} of {len(grid.cells())} cells to run")

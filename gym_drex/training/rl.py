@@ -135,7 +135,12 @@ class Target:
     registered: bool = False  # train_env_id is a registered DREX id
 
     def make(self) -> gym.Env:
-        """The env PPO trains in."""
+        """The env PPO trains in.
+
+        Example:
+            >>> Target("Pendulum-v1", None, "Pendulum-v1", {}).make().spec.id
+            'Pendulum-v1'
+        """
         if self.reward_model is None or self.registered:
             return gym.make(self.train_env_id, **self.env_kwargs)
         from gym_drex.registration import make_env
@@ -144,6 +149,12 @@ class Target:
 
     @property
     def variant(self) -> str:
+        """``"oracle"`` for the true reward, else ``"learned"``.
+
+        Example:
+            >>> Target("Pendulum-v1", None, "Pendulum-v1", {}).variant
+            'oracle'
+        """
         return "oracle" if self.reward_model is None else "learned"
 
 
@@ -179,6 +190,17 @@ def resolve_target(
         base = spec.kwargs["base_env_id"]
         return Target(base, str(spec.kwargs["reward_model"]), name, env_kwargs, registered=True)
     return Target(spec.id, None, target, env_kwargs)
+
+
+def _card_summary(reward_model: str | None) -> dict[str, Any] | None:
+    """The reward model's id, sha256, fit config and metrics, for the train record."""
+    if reward_model is None:
+        return None
+    from gym_drex.reward_model import RewardModel
+
+    card = RewardModel.load(reward_model).card or {}
+    keys = ("id", "sha256", "fit_config", "metrics", "gym_drex_version")
+    return {k: card.get(k) for k in keys}
 
 
 def _versions() -> dict[str, str]:
@@ -304,6 +326,7 @@ def train_policy(
         "env_id": target.base_env_id,
         "env_kwargs": target.env_kwargs,
         "reward_model": target.reward_model,
+        "reward_card": _card_summary(target.reward_model),
         "seed": seed,
         "timesteps": timesteps,
         "ppo": info,
