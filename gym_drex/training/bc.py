@@ -81,7 +81,14 @@ class BCPolicy(nn.Module):
             self.register_buffer("act_high", torch.as_tensor(high, dtype=torch.float32))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        """Actions (Box) or logits (Discrete) for a batch of flat observations."""
+        """Actions (Box) or logits (Discrete) for a batch of flat observations.
+
+        Example:
+            >>> from gymnasium.spaces import Box, Discrete
+            >>> pi = BCPolicy(Box(-1, 1, (3,)), Discrete(4), np.zeros(3), np.ones(3), (8,))
+            >>> pi(torch.zeros(5, 3)).shape
+            torch.Size([5, 4])
+        """
         z = self.net((obs - self.obs_mean) / self.obs_std)
         if self.discrete or not self.bounded:
             return z
@@ -89,7 +96,14 @@ class BCPolicy(nn.Module):
 
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
-        """Greedy actions for a numpy batch ``(N, obs_dim)``."""
+        """Greedy actions for a numpy batch ``(N, obs_dim)``.
+
+        Example:
+            >>> from gymnasium.spaces import Box, Discrete
+            >>> pi = BCPolicy(Box(-1, 1, (3,)), Discrete(4, start=1), np.zeros(3), np.ones(3))
+            >>> bool(np.all(pi.act(np.zeros((6, 3), np.float32)) >= 1))
+            True
+        """
         out = self(torch.as_tensor(obs, dtype=torch.float32))
         if self.discrete:
             return out.argmax(-1).numpy() + int(self.act_space.start)

@@ -67,7 +67,14 @@ class ActionNoise:
         self.reset()
 
     def reset(self) -> None:
-        """Restart the temporally correlated state (OU) at zero."""
+        """Restart the temporally correlated state (OU) at zero.
+
+        Example:
+            >>> from gymnasium.spaces import Box
+            >>> ou = ActionNoise("ou", [0.5], Box(-1, 1, (1,)), np.random.default_rng(0))
+            >>> _ = ou(np.zeros((1, 1), np.float32)); ou.reset(); float(ou._ou[0, 0])
+            0.0
+        """
         if self.kind == "ou":
             self._ou = np.zeros((len(self.levels), *self.space.shape))
 

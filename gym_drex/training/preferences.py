@@ -60,7 +60,13 @@ class SnippetBank:
     def gather(
         self, rollout: np.ndarray, start: np.ndarray, length: int
     ) -> tuple[np.ndarray, np.ndarray | None]:
-        """Snippets ``(B, length, obs_dim)`` (and actions) at the given positions."""
+        """Snippets ``(B, length, obs_dim)`` (and actions) at the given positions.
+
+        Example:
+            >>> r = Rollout(np.zeros((11, 2), np.float32), np.zeros((10, 1)), np.zeros(10), 0, 10)
+            >>> SnippetBank([r]).gather(np.array([0, 0]), np.array([0, 5]), 4)[0].shape
+            (2, 4, 2)
+        """
         t = start[:, None] + np.arange(length)[None, :]
         obs = self.obs[rollout[:, None], t]
         acts = None if self.acts is None else self.acts[rollout[:, None], t]
@@ -70,6 +76,11 @@ class SnippetBank:
 @dataclass(frozen=True)
 class Pairs:
     """Snippet pairs as indices into a :class:`SnippetBank`; ``i`` is preferred.
+
+    Example:
+        >>> p = Pairs(np.array([0, 1]), np.array([0, 3]), np.array([2, 2]), np.array([5, 1]))
+        >>> len(p), p.subset(np.array([1])).si.tolist()
+        (2, [3])
 
     Attributes:
         ri, si: rollout and start step of the preferred (less noisy) snippet.
@@ -85,7 +96,7 @@ class Pairs:
         return len(self.ri)
 
     def subset(self, idx: np.ndarray) -> Pairs:
-        """The pairs at ``idx``."""
+        """The pairs at ``idx`` (see the class example)."""
         return Pairs(self.ri[idx], self.si[idx], self.rj[idx], self.sj[idx])
 
 

@@ -55,7 +55,12 @@ class RewardNet(nn.Module):
         self.register_buffer("in_std", torch.as_tensor(std, dtype=torch.float32))
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor | None = None) -> torch.Tensor:
-        """Rewards of shape ``obs.shape[:-1]``."""
+        """Rewards of shape ``obs.shape[:-1]``.
+
+        Example:
+            >>> RewardNet(2, 1, hidden=(4,))(torch.zeros(3, 2), torch.zeros(3, 1)).shape
+            torch.Size([3])
+        """
         x = obs if act is None else torch.cat([obs, act], -1)
         z = self.net((x - self.in_mean) / self.in_std).squeeze(-1)
         return torch.tanh(z) if self.output == "tanh" else z
@@ -78,11 +83,17 @@ class RewardEnsemble(nn.Module):
         self.register_buffer("offset", torch.tensor(float(offset)))
 
     def members(self, obs: torch.Tensor, act: torch.Tensor | None = None) -> torch.Tensor:
-        """Each member's rewards, stacked on a new first axis."""
+        """Each member's rewards, stacked on a new first axis (see the class example)."""
         return torch.stack([n(obs, act) for n in self.nets])
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor | None = None) -> torch.Tensor:
-        """The ensemble reward: the average of the members, plus the offset."""
+        """The ensemble reward: the average of the members, plus the offset.
+
+        Example:
+            >>> e = RewardEnsemble([RewardNet(2, hidden=(4,))], offset=1.0)
+            >>> bool(torch.all(e(torch.zeros(5, 2)) >= 0))  # tanh + 1
+            True
+        """
         return self.members(obs, act).mean(0) + self.offset
 
 

@@ -47,7 +47,13 @@ class Rollout:
 
     @property
     def true_return(self) -> float:
-        """Sum of the env's rewards (reports only)."""
+        """Sum of the env's rewards (reports only).
+
+        Example:
+            >>> r = Rollout(np.zeros((3, 1)), np.zeros((2, 1)), np.array([1.0, 2.0]), 0.0, 2)
+            >>> r.true_return
+            3.0
+        """
         return float(self.true_rews.sum())
 
 
