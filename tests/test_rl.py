@@ -71,3 +71,10 @@ def test_train_verb(pendulum_model, tmp_path, capsys):
     text = capsys.readouterr().out
     assert "oracle PPO on Pendulum-v1" in text and "true return over 1 episodes" in text
     assert json.loads(out.read_text())["variant"] == "oracle"
+
+
+def test_sb3_defaults_on_request():
+    kw, info = ppo_hyperparams("HalfCheetah-v5", "sb3")
+    assert kw == {} and "asked for" in info["source"]
+    with pytest.raises(ValueError, match="`source`"):
+        ppo_hyperparams("HalfCheetah-v5", "tuned")

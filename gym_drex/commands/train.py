@@ -35,6 +35,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--eval-episodes", type=int, default=10, help="true-reward episodes")
     p.add_argument("-o", "--out", default=None, help="write the JSON record here")
     p.add_argument("--save-policy", default=None, metavar="ZIP", help="save the PPO policy")
+    p.add_argument(
+        "--ppo", choices=("zoo", "sb3"), default="zoo",
+        help="PPO settings: the RL Zoo's tuned ones, or SB3 defaults + VecNormalize",
+    )  # fmt: skip
     p.add_argument("--progress", action="store_true", help="show SB3's progress bar")
     p.set_defaults(func=run)
 
@@ -56,7 +60,8 @@ def run(args: argparse.Namespace) -> int:
     target = resolve_target(args.target, env=args.env, env_kwargs=parse_env_kwargs(args.env_kwargs))
     rec = train_policy(target, timesteps=args.timesteps, seed=args.seed,
                        eval_episodes=args.eval_episodes, out=args.out,
-                       progress=args.progress, save_policy=args.save_policy)  # fmt: skip
+                       progress=args.progress, save_policy=args.save_policy,
+                       ppo=args.ppo)  # fmt: skip
     ev = rec["eval"]
     learned = ev["learned_returns"]
     print(

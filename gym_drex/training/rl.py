@@ -66,9 +66,12 @@ def _safe_policy_kwargs(text: str) -> dict[str, Any]:
     return ev(ast.parse(text.strip(), mode="eval").body)
 
 
-def ppo_hyperparams(env_id: str) -> tuple[dict[str, Any], dict[str, Any]]:
+def ppo_hyperparams(
+    env_id: str, source: str = "zoo"
+) -> tuple[dict[str, Any], dict[str, Any]]:
     """PPO keyword arguments for ``env_id`` and a JSON description of where they came from.
 
+    ``source="sb3"`` asks for SB3's defaults plus VecNormalize whatever the zoo has.
     Returns ``(ppo_kwargs, info)``: ``ppo_kwargs`` go to ``stable_baselines3.PPO``;
     ``info`` has ``source``, ``zoo_key``, ``normalize`` (VecNormalize kwargs or None),
     ``n_envs`` and the settings as JSON.
@@ -82,7 +85,14 @@ def ppo_hyperparams(env_id: str) -> tuple[dict[str, Any], dict[str, Any]]:
     """
     import yaml
 
+    if source not in ("zoo", "sb3"):
+        raise ValueError(f"`source` should be 'zoo' or 'sb3'. Received {source!r}")
     key = _zoo_key(env_id)
+    if source == "sb3":
+        info = {"source": "stable-baselines3 defaults + VecNormalize (asked for)",
+                "zoo_key": None, "normalize": {"norm_obs": True, "norm_reward": True},
+                "n_envs": 1, "settings": {}}  # fmt: skip
+        return {}, info
     try:
         import rl_zoo3
 
@@ -277,6 +287,7 @@ def train_policy(
     out: str | os.PathLike | None = None,
     progress: bool = False,
     save_policy: str | os.PathLike | None = None,
+    ppo: str = "zoo",
 ) -> dict[str, Any]:
     """Train SB3 PPO on ``target`` and evaluate it on the true reward.
 
@@ -298,7 +309,7 @@ def train_policy(
     if eval_episodes < 1:
         raise ValueError(f"`eval_episodes` should be at least 1. Received {eval_episodes}")
     torch.set_num_threads(1)
-    kwargs, info = ppo_hyperparams(target.base_env_id)
+    kwargs, info = ppo_hyperparams(target.base_env_id, ppo)
     t0 = time.perf_counter()
     venv = make_vec_env(target.make, n_envs=info["n_envs"], seed=seed)
     if info["normalize"]:
