@@ -33,7 +33,7 @@ def test_fit_writes_a_complete_model_folder(fitted):
     assert names == ["card.json", "model.onnx", "report.json", "report.png"]
     card = json.loads((fitted.out_dir / "card.json").read_text())
     assert card["id"] == "DREX-Pendulum-v0" and card["env_id"] == "Pendulum-v1"
-    from gym_drex.training.export import sha256_file
+    from gym_drex.store import sha256_file
 
     assert card["sha256"] == sha256_file(fitted.model_path)
     report = json.loads((fitted.out_dir / "report.json").read_text())

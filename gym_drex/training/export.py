@@ -21,10 +21,9 @@ import torch
 from onnx import TensorProto, helper, numpy_helper
 
 from gym_drex._format import FORMAT_VERSION, META_KEYS, atomic_write
-from gym_drex.store import sha256_file  # noqa: F401  (re-exported for the training side)
 from gym_drex.training.reward_net import RewardEnsemble
 
-__all__ = ["to_onnx", "check_parity", "save_onnx", "sha256_file", "OPSET"]
+__all__ = ["to_onnx", "check_parity", "save_onnx", "OPSET"]
 
 OPSET = 17
 IR_VERSION = 8  # readable by onnxruntime >= 1.14

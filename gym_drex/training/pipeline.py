@@ -8,6 +8,7 @@ report. Everything is seeded; nothing reads the env's reward except the report.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
 import re
@@ -25,7 +26,7 @@ from gym_drex._format import CARD_FILENAME, MODEL_FILENAME, atomic_dir, space_to
 from gym_drex.demos import Demonstrations
 from gym_drex.training.bc import train_bc
 from gym_drex.training.config import FitConfig
-from gym_drex.training.export import check_parity, save_onnx, to_onnx
+from gym_drex.training.export import check_parity, to_onnx
 from gym_drex.training.preferences import SnippetBank, _flat_actions, sample_pairs
 from gym_drex.training.report import fidelity, plot_report
 from gym_drex.training.reward_net import RewardEnsemble, train_reward
@@ -341,11 +342,12 @@ def fit(
     }
     if command:
         card["command"] = command
-    data = proto.SerializeToString()
+    data = proto.SerializeToString()  # once: written, hashed and returned as is
+    card["sha256"] = hashlib.sha256(data).hexdigest()
     written = None
     if out_dir is not None:
-        with atomic_dir(out_dir, force=force) as tmp:
-            card["sha256"] = save_onnx(proto, tmp / MODEL_FILENAME)
+        with atomic_dir(out_dir, force=force) as tmp:  # the folder appears whole or not
+            (tmp / MODEL_FILENAME).write_bytes(data)
             (tmp / CARD_FILENAME).write_text(json.dumps(_clean(card), indent=2) + "\n")
             (tmp / "report.json").write_text(json.dumps(_clean(report), indent=2) + "\n")
             plot_report(
@@ -354,10 +356,6 @@ def fit(
                 demo_returns=None if demo_returns is None else np.array(demo_returns),
             )  # fmt: skip
         written = Path(out_dir)
-    else:
-        import hashlib
-
-        card["sha256"] = hashlib.sha256(data).hexdigest()
     bar.update(1)
     return FitResult(written, _clean(report), _clean(card), learned.reward, data)
 
