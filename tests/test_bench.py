@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from gym_drex.cli import main
-from gym_drex.training.bench import Cell, done_cells, load_grid, read_results, run_grid
+from gym_drex.training.bench import Cell, Grid, done_cells, load_grid, read_results, run_grid
 from gym_drex.training.bench_report import PAPER_TABLE2, write_report
 
 pytest.importorskip("torch")
@@ -428,3 +428,31 @@ def test_changed_fit_table_or_demos_reruns_cells(tmp_path):
     prints = {c.key: grid.fingerprint(c) for c in grid.cells()}
     assert fit_cell.key not in done_cells(results, timesteps=64, fingerprints=prints)
     assert oracle_cell.key in done_cells(results, timesteps=64, fingerprints=prints)
+
+
+def test_changed_preset_defaults_rerun_cells(tmp_path):
+    """A fitted line whose recorded config differs from the preset's current one (the
+    defaults changed since) is not done, and the report lists it as superseded."""
+    grid = Grid(name="g", envs=["Hopper-v5"], variants=["improved", "oracle"],
+                noise=["epsilon"], seeds=[0], timesteps=1_000_000,
+                demos={"Hopper-v5": str(tmp_path / "d.npz")})  # fmt: skip
+    fit_cell, oracle_cell = grid.cells()
+    current = _row("Hopper-v5", "improved", "epsilon", 0, 900.0, grid="g")
+    current["fit"]["config"] = grid.fit_config(fit_cell)
+    old = _row("Hopper-v5", "improved", "epsilon", 0, 500.0, grid="g")
+    old["fit"]["config"] = {**grid.fit_config(fit_cell), "reward_hidden": [1024]}
+    old["fit"]["config"].pop("eta")  # a knob an old line did not record is not compared
+    oracle = _row("Hopper-v5", "oracle", None, 0, 1000.0, grid="g")
+    configs = {c.key: grid.fit_config(c) for c in grid.cells()}
+    assert grid.fit_config(oracle_cell) is None
+    results = _write(tmp_path / "r.jsonl", [old, oracle])
+    assert done_cells(results, configs=configs) == {oracle_cell.key}
+    assert done_cells(results) == {oracle_cell.key, fit_cell.key}  # no configs: not compared
+    text = write_report(results, tmp_path / "rep", grids=[grid]).read_text()
+    assert "## 6. Superseded results" in text
+    assert "| `Hopper-v5/improved/epsilon/seed0` | 500.0 | reward_hidden [1024] -> [256, 256] |" \
+        in text  # fmt: skip
+    assert "- `Hopper-v5/improved/epsilon/seed0` (1M steps)" in text  # planned, not done
+    _write(results, [old, oracle, current])
+    assert done_cells(results, configs=configs) == {oracle_cell.key, fit_cell.key}
+    assert "Superseded" not in write_report(results, tmp_path / "rep", grids=[grid]).read_text()

@@ -108,6 +108,28 @@ class Grid:
         blob = json.dumps(parts, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
+    def fit_config(self, cell: Cell) -> dict[str, Any] | None:
+        """The resolved :class:`FitConfig` of a cell as a dict (None for the oracle):
+        the preset's current defaults, the ``[fit]`` table, the cell's seed and noise.
+
+        A results line whose recorded config differs from this one was fitted with other
+        knobs (for example before a preset's defaults changed) and no longer counts as
+        done (see :func:`done_cells`).
+
+        Example:
+            >>> g = Grid(name="t", envs=["Pendulum-v1"], variants=["drex"], noise=["ou"],
+            ...          seeds=[3], timesteps=256, demos={}, fit={"n_pairs": 10})
+            >>> c = g.fit_config(g.cells()[0])
+            >>> c["seed"], c["noise"], c["n_pairs"], c["ensemble_size"]
+            (3, 'ou', 10, 3)
+        """
+        if cell.variant == "oracle":
+            return None
+        from gym_drex.training.config import FitConfig
+
+        cfg = FitConfig.preset(cell.variant, **{**self.fit, "seed": cell.seed, "noise": cell.noise})
+        return cfg.to_dict()
+
     def demos_path(self, env_id: str) -> Path:
         """The demos file of ``env_id``, relative paths taken from the grid file's folder.
 
@@ -221,6 +243,7 @@ def done_cells(
     *,
     timesteps: int | None = None,
     fingerprints: dict[str, str] | None = None,
+    configs: dict[str, dict[str, Any] | None] | None = None,
 ) -> set[str]:
     """Keys of the cells already in a results file (a torn last line is ignored).
 
@@ -228,7 +251,11 @@ def done_cells(
     budget was changed reruns its cells instead of taking the old ones as done. With
     ``fingerprints`` (cell key -> :meth:`Grid.fingerprint`), a line whose recorded
     fingerprint differs (the grid's ``[fit]`` table, evaluation or demos file changed)
-    does not count either; lines written before fingerprints existed still do.
+    does not count either; lines written before fingerprints existed still do. With
+    ``configs`` (cell key -> :meth:`Grid.fit_config`), a fitted line whose recorded fit
+    config differs on any knob both have does not count: the preset changed since. A
+    knob the line does not record (added later) is not compared; new knobs default to
+    the old behaviour.
 
     Example:
         >>> import json, tempfile, pathlib
@@ -252,10 +279,30 @@ def done_cells(
             fp = row.get("fingerprint")
             if fingerprints is not None and fp is not None and fp != fingerprints.get(row["cell"]):
                 continue
+            if configs is not None and not config_matches(row, configs.get(row["cell"])):
+                continue
             keys.add(row["cell"])
         except (json.JSONDecodeError, KeyError, TypeError, AttributeError):
             continue  # a line cut short by a stop; the cell simply runs again
     return keys
+
+
+def config_matches(row: dict[str, Any], config: dict[str, Any] | None) -> bool:
+    """Whether a results line was fitted with ``config`` (on the knobs both record).
+
+    Oracle lines (no fit) and lines without a recorded config always match.
+
+    Example:
+        >>> row = {"fit": {"config": {"seed": 0, "gamma": 0.99}}}
+        >>> config_matches(row, {"seed": 0, "gamma": 0.99, "new_knob": 1})
+        True
+        >>> config_matches(row, {"seed": 0, "gamma": 1.0})
+        False
+    """
+    recorded = (row.get("fit") or {}).get("config")
+    if config is None or not isinstance(recorded, dict):
+        return True
+    return all(recorded[k] == v for k, v in config.items() if k in recorded)
 
 
 def run_cell(cell: Cell, grid: Grid, workdir: str) -> dict[str, Any]:
@@ -355,7 +402,8 @@ def run_grid(
         raise ValueError(f"`executor` should be 'local' or 'ray'. Received {executor!r}")
     results = Path(results)
     prints = {c.key: grid.fingerprint(c) for c in grid.cells()}
-    done = done_cells(results, timesteps=grid.timesteps, fingerprints=prints)
+    configs = {c.key: grid.fit_config(c) for c in grid.cells()}
+    done = done_cells(results, timesteps=grid.timesteps, fingerprints=prints, configs=configs)
     todo = [c for c in grid.cells() if c.key not in done]
     log = log or (lambda msg: None)
     log(f"{len(todo)} of {len(grid.cells())} cells to run")

@@ -447,6 +447,21 @@ def _missing(d: _Data, planned: set, grid_notes: list[str], lines: list[str]) ->
     lines.append("")
 
 
+def _superseded(rows: list[dict[str, Any]], configs: dict, lines: list[str]) -> None:
+    if not rows:
+        return
+    lines += ["## 6. Superseded results (fitted with earlier preset defaults)", "",
+              "Not in the tables above; their cells run again with the current knobs.", "",
+              "| cell | true return | knobs that differ now (then -> now) |", "|---|---:|---|"]
+    for r in sorted(rows, key=lambda r: r["cell"]):
+        then = (r.get("fit") or {}).get("config") or {}
+        now = configs.get((r["cell"], int(r["timesteps"]))) or {}
+        diff = ", ".join(f"{k} {then[k]} -> {now[k]}" for k in sorted(now)
+                         if k in then and then[k] != now[k])  # fmt: skip
+        lines.append(f"| `{r['cell']}` | {_score(r):.1f} | {diff} |")
+    lines.append("")
+
+
 # --------------------------------------------------------------------------- plot
 def _plot(d: _Data, path: Path) -> None:
     import matplotlib
@@ -556,6 +571,14 @@ def write_report(
                 f"`{g.name}` ({len(g.cells())} cells, {_budget(g.timesteps)} steps)" for g in found
             )
         )
+    # Lines fitted with other knobs than the grid's presets now give (a preset's
+    # defaults changed since) are kept in the results file but left out of the tables.
+    from gym_drex.training.bench import config_matches
+
+    configs = {(c.key, g.timesteps): g.fit_config(c) for g in found for c in g.cells()}
+    superseded = [r for r in rows
+                  if not config_matches(r, configs.get((r["cell"], int(r["timesteps"]))))]
+    rows = [r for r in rows if not any(r is x for x in superseded)]  # fmt: skip
     data = _Data(rows, planned)
 
     out_dir = Path(out_dir) if out_dir is not None else paths[0].parent
@@ -583,6 +606,7 @@ def write_report(
     _table_cost(data, lines)
     _table_fidelity(data, lines)
     _missing(data, planned, grid_notes, lines)
+    _superseded(superseded, configs, lines)
 
     _plot(data, png_path)
     with atomic_write(md_path, "w") as f:
