@@ -450,7 +450,7 @@ def test_changed_preset_defaults_rerun_cells(tmp_path):
     assert done_cells(results) == {oracle_cell.key, fit_cell.key}  # no configs: not compared
     text = write_report(results, tmp_path / "rep", grids=[grid]).read_text()
     assert "## 6. Superseded results" in text
-    assert "| `Hopper-v5/improved/epsilon/seed0` | 500.0 | reward_hidden [1024] -> [256, 256] |" \
+    assert "| `Hopper-v5/improved/epsilon/seed0` | 500.0 | reward_hidden [1024] -> [] |" \
         in text  # fmt: skip
     assert "- `Hopper-v5/improved/epsilon/seed0` (1M steps)" in text  # planned, not done
     _write(results, [old, oracle, current])

@@ -79,7 +79,11 @@ class FitConfig:
     eta: float = _f(0.1, "Preference noise: P = eta/2 + (1-eta) sigmoid(x) (0: Bradley-Terry).")
     clip: float | None = _f(50.0, "Clip of the return difference x to [-clip, clip] (None: none).")
     ensemble_size: int = _f(1, "Number of reward nets averaged (baseline D-REX: 3).")
-    reward_hidden: tuple[int, ...] = _f((256, 256), "Hidden layer sizes of the reward MLP.")
+    reward_hidden: tuple[int, ...] = _f(
+        (),
+        "Hidden layer sizes of the reward net; empty: linear in the standardised observation "
+        "(improved: it extrapolates past the demonstrator, see README), 256,256: the baseline.",
+    )
     normalize_input: bool = _f(True, "Standardise observations inside the reward net.")
     output: Literal["tanh", "linear"] = _f("tanh", "Output activation of the reward net.")
     nonnegative: bool = _f(
@@ -89,7 +93,7 @@ class FitConfig:
         "negative reward teaches it to end episodes early.",
     )
     use_action: bool = _f(False, "Reward depends on the action too: R(s', a) instead of R(s').")
-    reward_lr: float = _f(1e-4, "Adam learning rate of the reward net.")
+    reward_lr: float = _f(1e-2, "Adam learning rate of the reward net (baseline: 1e-4).")
     reward_weight_decay: float = _f(1e-4, "Adam weight decay of the reward net.")
     reward_batch_size: int = _f(64, "Pairs per reward-learning minibatch.")
     reward_max_epochs: int = _f(20, "Maximum reward-learning epochs over the training pairs.")
@@ -151,7 +155,10 @@ class FitConfig:
         """The source paper's improved recipe (the default).
 
         Discounted (gamma 0.99), noise-tolerant (eta 0.1), clipped (50) preferences;
-        fixed-horizon rollouts; one normalised tanh reward net.
+        fixed-horizon rollouts; one normalised tanh reward net. Our one deviation: the
+        net has no hidden layer (``tanh(w . standardise(s') + b) + 1``), because the
+        paper's 2x256 MLP scored the demonstrator's own states above faster running and
+        above running backwards (README, "Deviations").
 
         Example:
             >>> FitConfig.improved().ensemble_size
@@ -164,8 +171,8 @@ class FitConfig:
         """Baseline D-REX (Brown et al., CoRL 2019), kept for comparison.
 
         Undiscounted sums, eta 0 (plain Bradley-Terry), no clip, variable-horizon
-        rollouts, an ensemble of 3 linear-output nets without input normalisation, and
-        the raw (unshifted) output.
+        rollouts, an ensemble of 3 linear-output 2x256 MLPs without input normalisation,
+        and the raw (unshifted) output.
 
         Example:
             >>> c = FitConfig.drex()
@@ -175,6 +182,7 @@ class FitConfig:
         base = dict(
             gamma=1.0, eta=0.0, clip=None, fixed_horizon=False,
             ensemble_size=3, normalize_input=False, output="linear", nonnegative=False,
+            reward_hidden=(256, 256), reward_lr=1e-4,
         )  # fmt: skip
         base.update(overrides)
         return cls(**base)
@@ -199,7 +207,7 @@ class FitConfig:
         """JSON-friendly dict of every field (tuples become lists).
 
         Example:
-            >>> FitConfig().to_dict()["reward_hidden"]
+            >>> FitConfig.drex().to_dict()["reward_hidden"]
             [256, 256]
         """
         return {
