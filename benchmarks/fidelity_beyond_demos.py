@@ -1,14 +1,25 @@
 """Reward fidelity on trajectories better than the demonstrator (as T-REX does).
 
-Trains an oracle PPO (SB3 defaults, true reward) and keeps a policy snapshot every
-``--every`` steps; each snapshot plays ``--episodes`` deterministic episodes of the
-standard env. For every bundled or given reward model of that env, the learned
-return of each episode is compared with its true return (Pearson, Spearman), over
-all snapshots, so the set spans worse-than-random to better-than-demonstrator play.
-One JSON line per snapshot goes to ``benchmarks/results/fidelity_<env>.jsonl``;
-a rerun skips snapshots already there. ``--report`` writes the plot and a table.
+Two steps, so that a new reward model can be judged without training PPO again:
 
-    python benchmarks/fidelity_beyond_demos.py --env HalfCheetah-v5 --steps 300000
+1. ``collect``: train an oracle PPO (SB3 defaults plus VecNormalize, true reward) and
+   keep a policy snapshot every ``--every`` steps. Each snapshot plays ``--episodes``
+   deterministic episodes of the standard env; their next observations, actions and
+   true returns are saved to ``results/fidelity/<env>/steps_<N>.npz`` (one file per
+   snapshot, written atomically). PPO is seeded, so a stopped run restarted with the
+   same arguments retrains the same snapshots and skips the files already saved.
+2. ``score MODEL...``: the learned return of every saved episode under each reward
+   model, against its true return (Pearson, Spearman), over all snapshots, so the set
+   spans worse-than-random to better-than-demonstrator play (and, with a run trained
+   with ``--train-env-kwargs '{"forward_reward_weight": -1}'``, running backwards: the
+   exploit PPO found on one learned reward). Also reported: the
+   correlation on the episodes better than the demonstrator, and where the learned
+   return peaks. Writes ``results/fidelity_<env>.json`` and ``.png``.
+
+The true reward is only read here to evaluate; nothing here trains a reward model.
+
+    python benchmarks/fidelity_beyond_demos.py collect --env HalfCheetah-v5 --steps 1000000
+    python benchmarks/fidelity_beyond_demos.py score --env HalfCheetah-v5 models/halfcheetah
 """
 
 from __future__ import annotations
@@ -24,97 +35,182 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 
 
-def rollouts(model, env_id: str, episodes: int, seed: int):
+def _short(env_id: str) -> str:
+    return env_id.split("-")[0].lower()
+
+
+def play(model, vecnorm, env_id: str, episodes: int, seed: int) -> list[dict]:
+    """Deterministic episodes of the standard env; obs normalised as PPO saw them."""
     env = gym.make(env_id)
     out = []
     for ep in range(episodes):
         obs, _ = env.reset(seed=seed + ep)
-        done, ret, next_obs = False, 0.0, []
+        done, ret, nxt, acts = False, 0.0, [], []
         while not done:
-            action, _ = model.predict(obs, deterministic=True)
+            o = vecnorm.normalize_obs(obs[None]) if vecnorm is not None else obs[None]
+            action, _ = model.predict(o, deterministic=True)
+            action = np.clip(action[0], env.action_space.low, env.action_space.high)
             obs, r, term, trunc, _ = env.step(action)
             ret += float(r)
-            next_obs.append(np.asarray(obs, np.float32))
+            nxt.append(np.asarray(obs, np.float32))
+            acts.append(np.asarray(action, np.float32))
             done = term or trunc
-        out.append((ret, np.stack(next_obs)))
+        out.append({"true": ret, "obs": np.stack(nxt), "act": np.stack(acts)})
     env.close()
     return out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--env", default="HalfCheetah-v5")
-    ap.add_argument("--models", nargs="*", default=None, help="model folders (default: bundled)")
-    ap.add_argument("--steps", type=int, default=300_000)
-    ap.add_argument("--every", type=int, default=50_000)
-    ap.add_argument("--episodes", type=int, default=3)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--report", action="store_true")
-    a = ap.parse_args()
+def collect(a: argparse.Namespace) -> None:
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
 
-    from gym_drex import RewardModel, store
+    from gym_drex._format import atomic_write
 
-    paths = a.models or [str(e.path) for e in store.find_models() if e.env_id == a.env]
-    models = {Path(p).name: RewardModel.load(p) for p in paths}
-    results = HERE / "results" / f"fidelity_{a.env.split('-')[0].lower()}.jsonl"
-    if not a.report:
-        import torch
-        from stable_baselines3 import PPO
+    torch.set_num_threads(1)
+    out_dir = HERE / "results" / "fidelity" / _short(a.env)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    kwargs = json.loads(a.train_env_kwargs)
+    venv = VecNormalize(make_vec_env(a.env, n_envs=1, seed=a.seed, env_kwargs=kwargs))
+    ppo = PPO("MlpPolicy", venv, seed=a.seed, device="cpu", verbose=0)
+    trained = 0
+    while trained < a.steps:
+        ppo.learn(a.every, reset_num_timesteps=False)
+        trained += a.every
+        target = out_dir / f"{a.tag}steps_{trained:07d}.npz"
+        if target.exists():
+            continue
+        venv.training = False
+        eps = play(ppo, venv, a.env, a.episodes, 50_000)
+        venv.training = True
+        lengths = np.array([len(e["obs"]) for e in eps])
 
-        torch.set_num_threads(1)
-        done = set()
-        if results.exists():
-            done = {json.loads(x)["steps"] for x in results.read_text().splitlines() if x}
-        ppo = PPO("MlpPolicy", a.env, seed=a.seed, device="cpu", verbose=0)
-        trained = 0
-        while trained < a.steps:
-            ppo.learn(a.every, reset_num_timesteps=False)
-            trained += a.every
-            if trained in done:
-                continue
-            eps = rollouts(ppo, a.env, a.episodes, 50_000)
-            line = {"env": a.env, "steps": trained, "true": [r for r, _ in eps],
-                    "learned": {n: [float(m(o).sum()) for _, o in eps]
-                                for n, m in models.items()}}  # fmt: skip
-            results.parent.mkdir(parents=True, exist_ok=True)
-            with open(results, "a") as f:
-                f.write(json.dumps(line) + "\n")
-                f.flush()
-                os.fsync(f.fileno())
-            print(f"{trained} steps: true {np.mean(line['true']):.0f}", flush=True)
-    report(results, a.env)
+        with atomic_write(target, "wb") as f:
+            np.savez_compressed(
+                f, obs=np.concatenate([e["obs"] for e in eps]),
+                act=np.concatenate([e["act"] for e in eps]), lengths=lengths,
+                true=np.array([e["true"] for e in eps]), steps=np.array(trained),
+            )  # fmt: skip
+        print(f"{trained} steps: true {np.mean([e['true'] for e in eps]):.0f}", flush=True)
 
 
-def report(results: Path, env_id: str) -> None:
+def load_episodes(env_id: str) -> list[dict]:
+    out = []
+    for f in sorted((HERE / "results" / "fidelity" / _short(env_id)).glob("*steps_*.npz")):
+        with np.load(f, allow_pickle=False) as z:
+            ends = np.cumsum(z["lengths"])
+            for i, (s, e) in enumerate(zip(ends - z["lengths"], ends, strict=True)):
+                out.append({"steps": int(z["steps"]), "true": float(z["true"][i]),
+                            "obs": z["obs"][s:e], "act": z["act"][s:e],
+                            "tag": f.name.split("steps_")[0]})  # fmt: skip
+    return out
+
+
+def score(a: argparse.Namespace) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from gym_drex import RewardModel, store
     from gym_drex.training.report import pearson, spearman
 
-    rows = [json.loads(x) for x in results.read_text().splitlines() if x.strip()]
-    names = sorted(rows[0]["learned"])
-    true = np.array([t for r in rows for t in r["true"]])
-    steps = np.array([r["steps"] for r in rows for _ in r["true"]])
-    lines = ["| reward model | episodes | true return range | Pearson r | Spearman |",
-             "|---|---:|---|---:|---:|"]  # fmt: skip
-    fig, axes = plt.subplots(1, len(names), figsize=(5 * len(names), 4), squeeze=False)
-    for ax, n in zip(axes[0], names, strict=True):
-        learned = np.array([v for r in rows for v in r["learned"][n]])
-        lines.append(f"| {n} | {len(true)} | {true.min():.0f} to {true.max():.0f} | "
-                     f"{pearson(learned, true):.3f} | {spearman(learned, true):.3f} |")  # fmt: skip
-        sc = ax.scatter(true, learned, c=steps, cmap="viridis", s=18)
+    eps = load_episodes(a.env)
+    if not eps:
+        raise SystemExit(f"no saved episodes for {a.env}: run `collect` first")
+    paths = a.models or [str(e.path) for e in store.find_models() if e.env_id == a.env]
+    true = np.array([e["true"] for e in eps])
+    steps = np.array([e["steps"] for e in eps])
+    better = true > a.demo_return if a.demo_return is not None else np.zeros(len(true), bool)
+    demo_obs = demo_act = None
+    if a.demos:
+        from gym_drex import Demonstrations
+
+        eps_d = list(Demonstrations.load(a.demos).episodes())  # rewards of s', as in a fit
+        demo_obs = np.concatenate([o[1:] for o, _ in eps_d]).astype(np.float32)
+        demo_act = np.concatenate([x for _, x in eps_d]).astype(np.float32)
+    forward = np.array([e["tag"] == "" for e in eps])
+    top = np.flatnonzero(forward)[np.argsort(true[forward])[-3:]]  # the 3 best episodes
+    backward = np.array([e["tag"] == "backward_" for e in eps])
+    rows, learned_by = [], {}
+    for p in paths:
+        m = RewardModel.load(p)
+        per_step = [m(e["obs"], e["act"] if m.uses_action else None) for e in eps]
+        learned = np.array([float(x.sum()) for x in per_step])
+        learned_by[p] = learned
+        row = {"model": p, "n": len(true), "true_min": float(true.min()),
+               "true_max": float(true.max()), "pearson": pearson(learned, true),
+               "spearman": spearman(learned, true),
+               "true_at_learned_peak": float(true[np.argmax(learned)]),
+               "per_step_best3": float(np.mean([per_step[i].mean() for i in top])),
+               "true_best3": float(true[top].mean())}  # fmt: skip
+        if backward.any():
+            row["per_step_backward"] = float(np.mean([per_step[i].mean()
+                                                      for i in np.flatnonzero(backward)]))
+        if demo_obs is not None:
+            row["per_step_demos"] = float(m(demo_obs, demo_act if m.uses_action else None).mean())
+        if better.sum() >= 3:
+            row["n_better"] = int(better.sum())
+            row["pearson_better"] = pearson(learned[better], true[better])
+            row["spearman_better"] = spearman(learned[better], true[better])
+        rows.append(row)
+    lines = ["| reward model | episodes | true return range | Pearson r | Spearman | "
+             "r, better than demo (n) | learned per step: demos / 3 best episodes / "
+             "backward |", "|---|---:|---|---:|---:|---:|---|"]  # fmt: skip
+    for r in rows:
+        b = (f"{r['pearson_better']:.3f} ({r['n_better']})" if "n_better" in r else "-")
+        ps = " / ".join(f"{r[k]:.2f}" if k in r else "-"
+                        for k in ("per_step_demos", "per_step_best3", "per_step_backward"))
+        lines.append(f"| {r['model']} | {r['n']} | {r['true_min']:.0f} to {r['true_max']:.0f} | "
+                     f"{r['pearson']:.3f} | {r['spearman']:.3f} | {b} | {ps} |")  # fmt: skip
+    print("\n".join(lines))
+    if a.no_write:
+        return
+    base = HERE / "results" / f"fidelity_{_short(a.env)}"
+    base.with_suffix(".json").write_text(json.dumps(
+        {"env": a.env, "demo_return": a.demo_return, "rows": rows}, indent=1) + "\n")
+    n = len(paths)
+    fig, axes = plt.subplots(1, n, figsize=(4.5 * n, 4), squeeze=False)
+    for ax, p, r in zip(axes[0], paths, rows, strict=True):
+        sc = ax.scatter(true, learned_by[p], c=steps, cmap="viridis", s=14)
+        if a.demo_return is not None:
+            ax.axvline(a.demo_return, color="grey", ls="--", lw=1, label="demonstrator")
+            ax.legend(loc="lower right", fontsize=8)
         ax.set_xlabel("true return")
         ax.set_ylabel("learned return")
-        ax.set_title(f"{n}: r = {pearson(learned, true):.3f}")
-        fig.colorbar(sc, ax=ax, label="oracle PPO steps")
-    fig.suptitle(f"{env_id}: oracle PPO snapshots, learned vs true return")
-    fig.tight_layout()
-    png = results.with_suffix(".png")
-    fig.savefig(png, dpi=90)
-    print("\n".join(lines))
-    print(f"plot: {png}")
+        ax.set_title(f"{Path(p).name}: r = {r['pearson']:.3f}", fontsize=9)
+    fig.colorbar(sc, ax=axes[0].tolist(), label="oracle PPO steps")
+    fig.suptitle(f"{a.env}: oracle PPO snapshots, learned vs true return")
+    fig.savefig(base.with_suffix(".png"), dpi=80)
+    print(f"wrote {base.with_suffix('.json')} and .png")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    c = sub.add_parser("collect", help="oracle PPO snapshots -> saved episodes")
+    c.add_argument("--env", default="HalfCheetah-v5")
+    c.add_argument("--steps", type=int, default=1_000_000)
+    c.add_argument("--every", type=int, default=50_000)
+    c.add_argument("--episodes", type=int, default=3)
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--train-env-kwargs", default="{}",
+                   help="JSON kwargs of the env PPO trains in (evaluation always uses the "
+                        "standard env), e.g. '{\"forward_reward_weight\": -1}' for a policy "
+                        "that runs backwards: play a good reward must score low")
+    c.add_argument("--tag", default="", help="file name prefix of this run's snapshots")
+    s = sub.add_parser("score", help="score reward models on the saved episodes")
+    s.add_argument("--env", default="HalfCheetah-v5")
+    s.add_argument("--demo-return", type=float, default=None,
+                   help="demonstrator's average true return (for the 'better than' columns)")
+    s.add_argument("--demos", default=None,
+                   help="demos.npz: also report the demos' mean learned reward per step")
+    s.add_argument("--no-write", action="store_true", help="print the table only")
+    s.add_argument("models", nargs="*", help="model folders (default: bundled for the env)")
+    a = ap.parse_args()
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    collect(a) if a.cmd == "collect" else score(a)
 
 
 if __name__ == "__main__":

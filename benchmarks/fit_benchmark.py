@@ -34,16 +34,35 @@ def key(env_id: str, preset: str, seed: int) -> str:
     return f"{env_id}/{preset}/seed{seed}"
 
 
-def done() -> set[str]:
+# Lines written before fits recorded their config were all fitted with the improved
+# preset's 2x256 MLP reward (changed 2026-12-13); they count for the baseline only.
+LEGACY = {"reward_hidden": [256, 256], "reward_lr": 1e-4}
+
+
+def current(row: dict) -> bool:
+    """Whether a line was fitted with its preset's current knobs (on the knobs it has)."""
+    from gym_drex.training.config import FitConfig
+
+    now = FitConfig.preset(row["preset"], seed=row["seed"]).to_dict()
+    then = row.get("config") or {**now, **LEGACY}
+    return all(then[k] == v for k, v in now.items() if k in then)
+
+
+def rows() -> list[dict]:
+    """Complete lines of the results file, oldest first."""
     if not RESULTS.exists():
-        return set()
-    out = set()
+        return []
+    out = []
     for line in RESULTS.read_text().splitlines():
         try:
-            out.add(json.loads(line)["key"])
-        except (json.JSONDecodeError, KeyError):
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
             continue
-    return out
+    return [r for r in out if "key" in r]
+
+
+def done() -> set[str]:
+    return {r["key"] for r in rows() if current(r)}
 
 
 def run() -> None:
@@ -71,6 +90,7 @@ def run() -> None:
                     "pair_accuracy": r["pair_accuracy"], "pearson": r["held_out"]["pearson"],
                     "spearman": r["held_out"]["spearman"],
                     "train_rollouts_pearson": r["train_rollouts"]["pearson"],
+                    "config": r["config"],
                     "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
                                 "load_avg_1m": os.getloadavg()[0]},
                 }  # fmt: skip
@@ -85,7 +105,8 @@ def run() -> None:
 
 
 def report() -> str:
-    rows = [json.loads(x) for x in RESULTS.read_text().splitlines() if x.strip()]
+    every = rows()
+    live = [r for r in every if current(r)]
     med = statistics.median
     lines = [
         BEGIN,
@@ -105,7 +126,7 @@ def report() -> str:
     ]
     for env_id in DEMOS:
         for preset in PRESETS:
-            rs = [r for r in rows if r["env_id"] == env_id and r["preset"] == preset]
+            rs = [r for r in live if r["env_id"] == env_id and r["preset"] == preset]
             if not rs:
                 lines.append(f"| {env_id} | {preset} | 0 (not run) | | | | | | | |")
                 continue
@@ -118,6 +139,11 @@ def report() -> str:
                 f"**{med(pr):.3f}** ({min(pr):.3f}-{max(pr):.3f}) | "
                 f"{med([r['spearman'] for r in rs]):.3f} |"
             )
+    old = len(every) - len(live)
+    if old:
+        lines += ["", f"{old} earlier fits in results/fit.jsonl were made with a preset's "
+                  "earlier defaults (the improved preset's 2x256 MLP reward) and are not in "
+                  "the table."]  # fmt: skip
     lines.append(END)
     return "\n".join(lines)
 
