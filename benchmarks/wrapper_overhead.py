@@ -7,8 +7,9 @@ Measures env steps per second of
 * an 8-env :class:`gymnasium.vector.SyncVectorEnv` bare vs wrapped in
   :class:`gym_drex.LearnedRewardVectorWrapper` (one batched inference per step);
 
-with a reward net of realistic size (input normalisation, MLP 2x256 tanh, tanh
-output, obs_dim 17) built with the onnx helper API. Bare and wrapped runs alternate
+with two reward nets: the bundled ``DREX-HalfCheetah-v0`` (the improved preset's
+linear tanh net) and a 2x256 tanh MLP of the paper's size built with the onnx helper
+API (``--model`` picks one, both by default). Bare and wrapped runs alternate
 within each repeat so drift on a shared machine hits both alike; the figure reported
 is the ratio of the medians over the repeats. A breakdown of where the time goes (env
 step, inference per call, wrapper bookkeeping) is measured too.
@@ -133,10 +134,20 @@ def breakdown(model: RewardModel, n: int) -> dict[str, float]:
     }
 
 
-def measure(repeats: int, single_steps: int, vector_steps: int) -> dict:
+MODELS = {
+    "bundled": "bundled DREX-HalfCheetah-v0: Sub/Mul normalisation, Gemm 17-1, tanh, +1 "
+               "(the improved preset's linear reward)",
+    "mlp": "Sub/Mul normalisation, Gemm-Tanh 17-256-256-1, tanh output (the paper's size)",
+}  # fmt: skip
+
+
+def measure(repeats: int, single_steps: int, vector_steps: int, which: str = "bundled") -> dict:
     with tempfile.TemporaryDirectory() as tmp:
-        path = make_mlp_model(Path(tmp) / "model.onnx", env_id=ENV_ID, obs_dim=17,
-                              hidden=(256, 256))
+        if which == "mlp":
+            path = make_mlp_model(Path(tmp) / "model.onnx", env_id=ENV_ID, obs_dim=17,
+                                  hidden=(256, 256))  # fmt: skip
+        else:
+            path = gym_drex.store.get_model("DREX-HalfCheetah-v0").path
         model = RewardModel.load(path)
         rng = np.random.default_rng(0)
         single_actions = rng.uniform(-1, 1, (single_steps, 6)).astype(np.float32)
@@ -169,7 +180,7 @@ def measure(repeats: int, single_steps: int, vector_steps: int) -> dict:
         "benchmark": "wrapper_overhead",
         "env_id": ENV_ID,
         "num_envs": N_ENVS,
-        "model": "Sub/Mul normalisation, Gemm-Tanh 17-256-256-1, tanh output (ONNX, opset 17)",
+        "model": MODELS[which],
         "repeats": repeats,
         "single_steps": single_steps,
         "vector_steps": vector_steps,
@@ -194,52 +205,65 @@ def measure(repeats: int, single_steps: int, vector_steps: int) -> dict:
     }
 
 
-def markdown(res: dict) -> str:
-    med, b = res["median_steps_per_s"], res["breakdown_us"]
+def markdown(results: dict[str, dict]) -> str:
+    """The RESULTS.md section for the measured models (``bundled`` first)."""
     ok = lambda r, t: "meets" if r >= t else "misses"  # noqa: E731
-    inference_1 = b["reward_one_us"]
-    in_loop = b["step_then_reward_one_us"] - b["env_step_us"]
-    other_1 = b["wrapped_step_us"] - b["step_then_reward_one_us"]
-    rows = [
-        ("single env", "single", 0.90),
-        (f"{res['num_envs']}-env SyncVectorEnv", "vector", 0.97),
-    ]
-    table = "\n".join(
-        ["| setting | bare steps/s | wrapped steps/s | ratio | target |"]
-        + ["|---|---:|---:|---:|---|"]
-        + [
-            f"| {label} | {med[k + '_bare']:.0f} | {med[k + '_wrapped']:.0f} | "
-            f"**{res['ratio_' + k]:.3f}x** | >= {t:.2f}x ({ok(res['ratio_' + k], t)}) |"
-            for label, k, t in rows
-        ]
-    )
+    first = next(iter(results.values()))
+    rows = []
+    for which, res in results.items():
+        med = res["median_steps_per_s"]
+        for label, k, t in (("single env", "single", 0.90),
+                            (f"{res['num_envs']}-env SyncVectorEnv", "vector", 0.97)):  # fmt: skip
+            r = res["ratio_" + k]
+            rows.append(f"| {which} | {label} | {med[k + '_bare']:.0f} | "
+                        f"{med[k + '_wrapped']:.0f} | **{r:.3f}x** | >= {t:.2f}x ({ok(r, t)}) |")
+    table = "\n".join(["| reward net | setting | bare steps/s | wrapped steps/s | ratio | target |",
+                       "|---|---|---:|---:|---:|---|", *rows])  # fmt: skip
+    names = list(results)
     part_rows = [
-        ("HalfCheetah-v5 step (with gym.make's wrappers)", b["env_step_us"]),
-        ("the same step, wrapped", b["wrapped_step_us"]),
-        ("`InferenceSession.run`, batch 1", b["session_run_1_us"]),
-        ("`RewardModel.reward_one` alone, hot caches (buffers bound once)", inference_1),
-        ("`reward_one` between MuJoCo steps (step + reward_one - step)", in_loop),
-        ("wrapper bookkeeping (wrapped step - (step + reward_one))", other_1),
-        ("`InferenceSession.run`, batch 8", b["session_run_8_us"]),
+        ("HalfCheetah-v5 step (with gym.make's wrappers)", "env_step_us"),
+        ("the same step, wrapped", "wrapped_step_us"),
+        ("`InferenceSession.run`, batch 1", "session_run_1_us"),
+        ("`RewardModel.reward_one` alone, hot caches (buffers bound once)", "reward_one_us"),
+        ("`reward_one` between MuJoCo steps (step + reward_one - step)", None),
+        ("wrapper bookkeeping (wrapped step - (step + reward_one))", "other"),
+        ("`InferenceSession.run`, batch 8", "session_run_8_us"),
         ("`RewardModel.__call__`, batch 8 (shape checks, float32 cast, isfinite)",
-         b["model_call_8_us"]),
-        ("8-env SyncVectorEnv step, alone", b["vector_step_alone_us"]),
+         "model_call_8_us"),
+        ("8-env SyncVectorEnv step, alone", "vector_step_alone_us"),
         ("the same step, alternating with the batched reward call",
-         b["vector_step_alternating_us"]),
+         "vector_step_alternating_us"),
         ("`RewardModel.__call__`, batch 8, alternating with vector steps",
-         b["model_call_8_alternating_us"]),
+         "model_call_8_alternating_us"),
     ]
-    parts = "\n".join(["| | us |", "|---|---:|"] + [f"| {k} | {v:.1f} |" for k, v in part_rows])
+
+    def val(b: dict, key: str | None) -> float:
+        if key is None:
+            return b["step_then_reward_one_us"] - b["env_step_us"]
+        if key == "other":
+            return b["wrapped_step_us"] - b["step_then_reward_one_us"]
+        return b[key]
+
+    parts = "\n".join(
+        ["| | " + " | ".join(f"{n} (us)" for n in names) + " |",
+         "|---|" + "---:|" * len(names)]
+        + [f"| {label} | " + " | ".join(f"{val(results[n]['breakdown_us'], k):.1f}"
+                                        for n in names) + " |"
+           for label, k in part_rows]
+    )  # fmt: skip
+    nets = "\n".join(f"- {n}: {r['model']}" for n, r in results.items())
     return f"""{START}
 ## Wrapper overhead (HalfCheetah-v5)
 
-Command: `python benchmarks/wrapper_overhead.py` ({res['repeats']} repeats, median;
-{res['single_steps']} single-env steps and {res['vector_steps']} x {res['num_envs']}
-vector steps per repeat, bare and wrapped alternating). Machine: {res['machine']['cpu_count']}-core
-CPU shared with other jobs ({res['machine']['platform']}), Python
-{res['machine']['python']}, onnxruntime {res['versions']['onnxruntime']}, gymnasium
-{res['versions']['gymnasium']}. Reward net: {res['model']}. Raw numbers:
-[results/wrapper_overhead.json](results/wrapper_overhead.json).
+Command: `python benchmarks/wrapper_overhead.py` ({first['repeats']} repeats, median;
+{first['single_steps']} single-env steps and {first['vector_steps']} x {first['num_envs']}
+vector steps per repeat, bare and wrapped alternating). Machine:
+{first['machine']['cpu_count']}-core CPU shared with other jobs
+({first['machine']['platform']}), Python {first['machine']['python']},
+onnxruntime {first['versions']['onnxruntime']}, gymnasium {first['versions']['gymnasium']}.
+Raw numbers: [results/wrapper_overhead.json](results/wrapper_overhead.json). Reward nets:
+
+{nets}
 
 {table}
 
@@ -248,25 +272,13 @@ Where the time goes (median microseconds per call):
 {parts}
 
 Reading: the wrapper's own Python (the extra `step` frame, flattening, the `info`
-entry) costs ~{other_1:.1f} us a step; the rest is onnxruntime running the 2x256 MLP.
-Alone, with hot caches, `reward_one` takes {inference_1:.1f} us (plain
-`InferenceSession.run`: {b['session_run_1_us']:.1f} us; binding the buffers once saves
-the difference). Between two MuJoCo steps the same call takes ~{in_loop:.1f} us: the
-net's ~280 KB of float32 weights are out of L1 after the simulator has run (and the
-CPU may also pay for switching between AVX-512 GEMM code and scalar simulator code;
-the two effects are not separated here).
-Against a ~{b['env_step_us']:.0f} us step that is the {1 - res['ratio_single']:.0%}
-single-env loss; 0.90x would need the whole inference under
-~{b['env_step_us'] / 9:.1f} us, out of reach for this network size in onnxruntime on
-this CPU (smaller nets get closer). In the vector case one batched call replaces eight
-(batch 8: {b['model_call_8_us']:.1f} us hot), but the same cache contention shows: between
-vector steps the batched call takes ~{b['model_call_8_alternating_us']:.0f} us, and the
-eight env steps themselves slow from {b['vector_step_alone_us']:.0f} to
-{b['vector_step_alternating_us']:.0f} us when each is followed by inference (the same
-cache/AVX effects in the other direction). Together that is the vector gap to 0.97x;
-the wrapper's Python (flattening, the autoreset mask, the info arrays) is a few
-microseconds of it. On this shared 2-core machine run-to-run noise is several
-percent, so ratios move between runs.
+entry) costs about a microsecond a step; the rest is onnxruntime. For the 2x256 MLP,
+inference between two MuJoCo steps costs more than the same call with hot caches: the
+net's ~280 KB of float32 weights are out of L1 after the simulator has run. The
+linear net's 17 weights are not, and its call is mostly onnxruntime's fixed cost. On
+this shared 2-core machine run-to-run noise is several percent, so ratios move
+between runs; they are ratios of medians of alternating bare and wrapped runs, so
+load hits both sides alike.
 {END}
 """
 
@@ -289,18 +301,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--single-steps", type=int, default=10000)
     parser.add_argument("--vector-steps", type=int, default=1500)
     parser.add_argument("--quick", action="store_true", help="tiny run; write nothing")
+    parser.add_argument("--model", choices=["both", *MODELS], default="both")
     args = parser.parse_args(argv)
     if args.quick:
         args.repeats, args.single_steps, args.vector_steps = 2, 300, 30
     if args.repeats < 5 and not args.quick:
         parser.error(f"`--repeats` should be at least 5. Received {args.repeats}")
-    res = measure(args.repeats, args.single_steps, args.vector_steps)
-    print(json.dumps({k: res[k] for k in ("median_steps_per_s", "ratio_single",
-                                          "ratio_vector", "breakdown_us")}, indent=2))
+    which = list(MODELS) if args.model == "both" else [args.model]
+    results = {w: measure(args.repeats, args.single_steps, args.vector_steps, w) for w in which}
+    for w, res in results.items():
+        keys = ("median_steps_per_s", "ratio_single", "ratio_vector", "breakdown_us")
+        print(w, json.dumps({k: res[k] for k in keys}, indent=2))
     if not args.quick:
         RESULT_JSON.parent.mkdir(parents=True, exist_ok=True)
-        RESULT_JSON.write_text(json.dumps(res, indent=2) + "\n")
-        update_results_md(markdown(res))
+        RESULT_JSON.write_text(json.dumps(results, indent=2) + "\n")
+        update_results_md(markdown(results))
     return 0
 
 
