@@ -16,4 +16,7 @@ run halfcheetah benchmarks/demos/halfcheetah.npz
 run hopper benchmarks/demos/hopper.npz
 run walker2d benchmarks/demos/walker2d.npz
 run ant benchmarks/demos/ant.npz
-run pointmaze_umaze_dense benchmarks/demos/pointmaze_umaze_dense.npz --horizon 300
+# Goal-conditioned: a linear reward cannot express distance to the goal (pair accuracy
+# 0.39 on held-out pairs), so this one keeps the 2x256 MLP.
+run pointmaze_umaze_dense benchmarks/demos/pointmaze_umaze_dense.npz --horizon 300 \
+  --reward-hidden 256,256 --reward-lr 1e-4
