@@ -149,7 +149,9 @@ def score(a: argparse.Namespace) -> None:
             row["per_step_backward"] = float(np.mean([per_step[i].mean()
                                                       for i in np.flatnonzero(backward)]))
         if demo_obs is not None:
-            row["per_step_demos"] = float(m(demo_obs, demo_act if m.uses_action else None).mean())
+            r_demo = m(demo_obs, demo_act if m.uses_action else None)
+            row["per_step_demos"] = float(r_demo.mean())
+            row["demos_learned_return"] = float(r_demo.sum() / len(eps_d))
         if better.sum() >= 3:
             row["n_better"] = int(better.sum())
             row["pearson_better"] = pearson(learned[better], true[better])
@@ -175,11 +177,16 @@ def score(a: argparse.Namespace) -> None:
     for ax, p, r in zip(axes[0], paths, rows, strict=True):
         sc = ax.scatter(true, learned_by[p], c=steps, cmap="viridis", s=14)
         if a.demo_return is not None:
-            ax.axvline(a.demo_return, color="grey", ls="--", lw=1, label="demonstrator")
+            ax.axvline(a.demo_return, color="grey", ls="--", lw=1, label="demos, true")
+        if "demos_learned_return" in r:
+            ax.axhline(r["demos_learned_return"], color="red", ls=":", lw=1,
+                       label="demos, learned")  # fmt: skip
+        if a.demo_return is not None or "demos_learned_return" in r:
             ax.legend(loc="lower right", fontsize=8)
         ax.set_xlabel("true return")
         ax.set_ylabel("learned return")
-        ax.set_title(f"{Path(p).name}: r = {r['pearson']:.3f}", fontsize=9)
+        label = "/".join(Path(p).parts[-2:])
+        ax.set_title(f"{label}: r = {r['pearson']:.3f}", fontsize=9)
     fig.colorbar(sc, ax=axes[0].tolist(), label="oracle PPO steps")
     fig.suptitle(f"{a.env}: oracle PPO snapshots, learned vs true return")
     fig.savefig(base.with_suffix(".png"), dpi=80)
