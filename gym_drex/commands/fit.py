@@ -96,6 +96,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         flag = "--" + f.name.replace("_", "-")
         tp = _field_type(f)
         shown = f.default if not isinstance(f.default, tuple) else ",".join(map(str, f.default))
+        if f.default == ():
+            shown = '"" (no hidden layer)'
         text = f"{f.metadata['help']} [improved: {shown}]"
         if tp is bool:
             knobs.add_argument(flag, action=argparse.BooleanOptionalAction, default=None,

@@ -81,8 +81,9 @@ class FitConfig:
     ensemble_size: int = _f(1, "Number of reward nets averaged (baseline D-REX: 3).")
     reward_hidden: tuple[int, ...] = _f(
         (),
-        "Hidden layer sizes of the reward net; empty: linear in the standardised observation "
-        "(improved: it extrapolates past the demonstrator, see README), 256,256: the baseline.",
+        "Hidden layer sizes of the reward net; empty (\"\"): linear in the standardised "
+        "observation (improved: it extrapolates past the demonstrator, see README); "
+        "256,256: the baseline's MLP.",
     )
     normalize_input: bool = _f(True, "Standardise observations inside the reward net.")
     output: Literal["tanh", "linear"] = _f("tanh", "Output activation of the reward net.")
