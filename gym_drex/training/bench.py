@@ -26,7 +26,10 @@ try:
 except ImportError:  # Python 3.10
     import tomli as tomllib
 
-__all__ = ["Grid", "Cell", "load_grid", "done_cells", "run_cell", "run_grid", "read_results"]
+__all__ = [
+    "Grid", "Cell", "load_grid", "done_cells", "config_matches", "run_cell", "run_grid",
+    "read_results",
+]
 
 VARIANTS = ("improved", "drex", "oracle")
 
