@@ -36,7 +36,7 @@ def key(env_id: str, preset: str, seed: int) -> str:
 
 # Lines written before fits recorded their config were all fitted with the improved
 # preset's 2x256 MLP reward (changed 2026-12-13); they count for the baseline only.
-LEGACY = {"reward_hidden": [256, 256], "reward_lr": 1e-4}
+LEGACY = {"reward_hidden": [256, 256], "reward_lr": 1e-4, "reward_weight_decay": 1e-4}
 
 
 def current(row: dict) -> bool:

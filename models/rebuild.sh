@@ -19,4 +19,4 @@ run ant benchmarks/demos/ant.npz
 # Goal-conditioned: a linear reward cannot express distance to the goal (pair accuracy
 # 0.39 on held-out pairs), so this one keeps the 2x256 MLP.
 run pointmaze_umaze_dense benchmarks/demos/pointmaze_umaze_dense.npz --horizon 300 \
-  --reward-hidden 256,256 --reward-lr 1e-4
+  --reward-hidden 256,256 --reward-lr 1e-4 --reward-weight-decay 1e-4

@@ -95,7 +95,11 @@ class FitConfig:
     )
     use_action: bool = _f(False, "Reward depends on the action too: R(s', a) instead of R(s').")
     reward_lr: float = _f(1e-2, "Adam learning rate of the reward net (baseline: 1e-4).")
-    reward_weight_decay: float = _f(1e-4, "Adam weight decay of the reward net.")
+    reward_weight_decay: float = _f(
+        0.1,
+        "Adam weight decay (L2) of the reward net (baseline: 1e-4). 0.1 keeps the linear "
+        "net's tanh out of saturation, so better play still scores higher (README).",
+    )
     reward_batch_size: int = _f(64, "Pairs per reward-learning minibatch.")
     reward_max_epochs: int = _f(20, "Maximum reward-learning epochs over the training pairs.")
     reward_patience: int = _f(2, "Epochs without validation-loss improvement before stopping.")
@@ -157,9 +161,9 @@ class FitConfig:
 
         Discounted (gamma 0.99), noise-tolerant (eta 0.1), clipped (50) preferences;
         fixed-horizon rollouts; one normalised tanh reward net. Our one deviation: the
-        net has no hidden layer (``tanh(w . standardise(s') + b) + 1``), because the
-        paper's 2x256 MLP scored the demonstrator's own states above faster running and
-        above running backwards (README, "Deviations").
+        net has no hidden layer (``tanh(w . standardise(s') + b) + 1``, weight decay
+        0.1), because the paper's 2x256 MLP scored the demonstrator's own states above
+        faster running and above running backwards (README, "Deviations").
 
         Example:
             >>> FitConfig.improved().ensemble_size
@@ -183,7 +187,7 @@ class FitConfig:
         base = dict(
             gamma=1.0, eta=0.0, clip=None, fixed_horizon=False,
             ensemble_size=3, normalize_input=False, output="linear", nonnegative=False,
-            reward_hidden=(256, 256), reward_lr=1e-4,
+            reward_hidden=(256, 256), reward_lr=1e-4, reward_weight_decay=1e-4,
         )  # fmt: skip
         base.update(overrides)
         return cls(**base)
