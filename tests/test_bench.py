@@ -432,7 +432,8 @@ def test_changed_fit_table_or_demos_reruns_cells(tmp_path):
 
 def test_changed_preset_defaults_rerun_cells(tmp_path):
     """A fitted line whose recorded config differs from the preset's current one (the
-    defaults changed since) is not done, and the report lists it as superseded."""
+    defaults changed since) is not done, and the report lists it as superseded, even
+    once the cell has a current line."""
     grid = Grid(name="g", envs=["Hopper-v5"], variants=["improved", "oracle"],
                 noise=["epsilon"], seeds=[0], timesteps=1_000_000,
                 demos={"Hopper-v5": str(tmp_path / "d.npz")})  # fmt: skip
@@ -455,4 +456,7 @@ def test_changed_preset_defaults_rerun_cells(tmp_path):
     assert "- `Hopper-v5/improved/epsilon/seed0` (1M steps)" in text  # planned, not done
     _write(results, [old, oracle, current])
     assert done_cells(results, configs=configs) == {oracle_cell.key, fit_cell.key}
-    assert "Superseded" not in write_report(results, tmp_path / "rep", grids=[grid]).read_text()
+    text = write_report(results, tmp_path / "rep", grids=[grid]).read_text()
+    assert "| 500.0 |" in text.split("## 6. Superseded")[1]  # still listed: every run counts
+    assert "Hopper-v5/improved/epsilon/seed0" not in text.split("## 5.")[1].split("## 6.")[0]
+    assert "900" in text.split("## 5.")[0]  # the current line is in the tables

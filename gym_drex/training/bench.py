@@ -490,19 +490,24 @@ def _ray_cell(cell: Cell, grid: Grid, workdir: str) -> dict[str, Any]:
     return run_cell(cell, grid, workdir)
 
 
-def read_results(paths: Iterable[str | os.PathLike]) -> list[dict[str, Any]]:
-    """All complete lines of one or more results files, later duplicates winning.
+def read_results(
+    paths: Iterable[str | os.PathLike], *, keep_all: bool = False
+) -> list[dict[str, Any]]:
+    """All complete lines of one or more results files, later duplicates winning
+    (with ``keep_all``, every line in the order read, duplicates included).
 
     Example:
         >>> read_results([])
         []
     """
     rows: dict[str, dict[str, Any]] = {}
+    every: list[dict[str, Any]] = []
     for p in paths:
         for line in Path(p).read_text().splitlines():
             try:
                 row = json.loads(line)
                 rows[row["cell"] + "@" + row.get("grid", "")] = row
+                every.append(row)
             except (json.JSONDecodeError, KeyError, TypeError):
                 continue
-    return list(rows.values())
+    return every if keep_all else list(rows.values())

@@ -83,20 +83,28 @@ _PHASES = ("bc", "rollouts", "reward", "export")
 
 # --------------------------------------------------------------------------- reading
 def _read_rows(paths: Sequence[Path]) -> list[dict[str, Any]]:
-    """Complete lines of the results files, one per (cell, budget): the last one read
-    wins (later in a file, or in a later file), as in :func:`read_results`."""
+    """Every complete cell line of the results files, in the order read."""
     from gym_drex.training.bench import read_results
 
-    rows: dict[tuple[str, int], dict[str, Any]] = {}
-    for row in read_results(paths):
+    rows = []
+    for row in read_results(paths, keep_all=True):
         try:
-            key = (str(row["cell"]), int(row["timesteps"]))
-            float(row["train"]["eval"]["true_mean"])
+            str(row["cell"]), int(row["timesteps"]), float(row["train"]["eval"]["true_mean"])
         except (KeyError, TypeError, ValueError):
             continue  # not a cell line
-        rows.pop(key, None)
-        rows[key] = row
-    return list(rows.values())
+        rows.append(row)
+    return rows
+
+
+def _last_per_cell(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One line per (cell, budget): the last one read wins (later in a file, or in a
+    later file), as in :func:`read_results`."""
+    last: dict[tuple[str, int], dict[str, Any]] = {}
+    for row in rows:
+        key = (str(row["cell"]), int(row["timesteps"]))
+        last.pop(key, None)
+        last[key] = row
+    return list(last.values())
 
 
 def _find_grids(paths: Sequence[Path], names: Iterable[str]) -> tuple[list, list[str]]:
@@ -453,7 +461,7 @@ def _superseded(rows: list[dict[str, Any]], configs: dict, lines: list[str]) -> 
     lines += ["## 6. Superseded results (fitted with earlier preset defaults)", "",
               "Not in the tables above; their cells run again with the current knobs.", "",
               "| cell | true return | knobs that differ now (then -> now) |", "|---|---:|---|"]
-    for r in sorted(rows, key=lambda r: r["cell"]):
+    for r in sorted(rows, key=lambda r: (r["cell"], str(r.get("finished", "")))):
         then = (r.get("fit") or {}).get("config") or {}
         now = configs.get((r["cell"], int(r["timesteps"]))) or {}
         diff = ", ".join(f"{k} {then[k]} -> {now[k]}" for k in sorted(now)
@@ -576,9 +584,11 @@ def write_report(
     from gym_drex.training.bench import config_matches
 
     configs = {(c.key, g.timesteps): g.fit_config(c) for g in found for c in g.cells()}
-    superseded = [r for r in rows
-                  if not config_matches(r, configs.get((r["cell"], int(r["timesteps"]))))]
-    rows = [r for r in rows if not any(r is x for x in superseded)]  # fmt: skip
+    def live(r: dict[str, Any]) -> bool:
+        return config_matches(r, configs.get((r["cell"], int(r["timesteps"]))))
+
+    superseded = [r for r in rows if not live(r)]
+    rows = _last_per_cell(r for r in rows if live(r))
     data = _Data(rows, planned)
 
     out_dir = Path(out_dir) if out_dir is not None else paths[0].parent
