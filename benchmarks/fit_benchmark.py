@@ -141,9 +141,9 @@ def report() -> str:
             )
     old = len(every) - len(live)
     if old:
-        lines += ["", f"{old} earlier fits in results/fit.jsonl were made with a preset's "
-                  "earlier defaults (the improved preset's 2x256 MLP reward) and are not in "
-                  "the table."]  # fmt: skip
+        lines += ["", f"{old} earlier fits in results/fit.jsonl were made with earlier "
+                  "defaults of the improved preset (the 2x256 MLP reward, then the linear one "
+                  "with weight decay 1e-4) and are not in the table."]  # fmt: skip
     lines.append(END)
     return "\n".join(lines)
 
