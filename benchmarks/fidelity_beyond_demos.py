@@ -41,23 +41,19 @@ def _short(env_id: str) -> str:
 
 def play(model, vecnorm, env_id: str, episodes: int, seed: int) -> list[dict]:
     """Deterministic episodes of the standard env; obs normalised as PPO saw them."""
+    from gym_drex.demonstrators import record
+
     env = gym.make(env_id)
-    out = []
-    for ep in range(episodes):
-        obs, _ = env.reset(seed=seed + ep)
-        done, ret, nxt, acts = False, 0.0, [], []
-        while not done:
-            o = vecnorm.normalize_obs(obs[None]) if vecnorm is not None else obs[None]
-            action, _ = model.predict(o, deterministic=True)
-            action = np.clip(action[0], env.action_space.low, env.action_space.high)
-            obs, r, term, trunc, _ = env.step(action)
-            ret += float(r)
-            nxt.append(np.asarray(obs, np.float32))
-            acts.append(np.asarray(action, np.float32))
-            done = term or trunc
-        out.append({"true": ret, "obs": np.stack(nxt), "act": np.stack(acts)})
+    low, high = env.action_space.low, env.action_space.high
     env.close()
-    return out
+
+    def act(obs):
+        a, _ = model.predict(vecnorm.normalize_obs(obs[None]), deterministic=True)
+        return np.clip(a[0], low, high)
+
+    demos = record(env_id, act, n_episodes=episodes, seed=seed, obs_dtype=np.float32)
+    return [{"true": float(ret), "obs": o[1:], "act": np.asarray(x, np.float32)}
+            for (o, x), ret in zip(demos.episodes(), demos.returns, strict=True)]  # fmt: skip
 
 
 def collect(a: argparse.Namespace) -> None:
