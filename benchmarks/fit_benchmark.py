@@ -41,11 +41,11 @@ LEGACY = {"reward_hidden": [256, 256], "reward_lr": 1e-4, "reward_weight_decay":
 
 def current(row: dict) -> bool:
     """Whether a line was fitted with its preset's current knobs (on the knobs it has)."""
+    from gym_drex.training.bench import knobs_match
     from gym_drex.training.config import FitConfig
 
     now = FitConfig.preset(row["preset"], seed=row["seed"]).to_dict()
-    then = row.get("config") or {**now, **LEGACY}
-    return all(then[k] == v for k, v in now.items() if k in then)
+    return knobs_match(row.get("config") or {**now, **LEGACY}, now)
 
 
 def rows() -> list[dict]:

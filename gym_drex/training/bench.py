@@ -27,8 +27,8 @@ except ImportError:  # Python 3.10
     import tomli as tomllib
 
 __all__ = [
-    "Grid", "Cell", "load_grid", "done_cells", "config_matches", "run_cell", "run_grid",
-    "read_results",
+    "Grid", "Cell", "load_grid", "done_cells", "config_matches", "knobs_match", "run_cell",
+    "run_grid", "read_results",
 ]
 
 VARIANTS = ("improved", "drex", "oracle")
@@ -305,6 +305,19 @@ def config_matches(row: dict[str, Any], config: dict[str, Any] | None) -> bool:
     recorded = (row.get("fit") or {}).get("config")
     if config is None or not isinstance(recorded, dict):
         return True
+    return knobs_match(recorded, config)
+
+
+def knobs_match(recorded: dict[str, Any], config: dict[str, Any]) -> bool:
+    """Whether a recorded FitConfig dict agrees with ``config`` on the knobs it has (a
+    knob added since is assumed to default to the old behaviour).
+
+    Example:
+        >>> knobs_match({"seed": 0}, {"seed": 0, "new_knob": 1})
+        True
+        >>> knobs_match({"seed": 1}, {"seed": 0})
+        False
+    """
     return all(recorded[k] == v for k, v in config.items() if k in recorded)
 
 

@@ -579,8 +579,8 @@ def write_report(
                 f"`{g.name}` ({len(g.cells())} cells, {_budget(g.timesteps)} steps)" for g in found
             )
         )
-    # Lines fitted with other knobs than the grid's presets now give (a preset's
-    # defaults changed since) are kept in the results file but left out of the tables.
+    # Lines fitted with other knobs than the grid's presets give now (a preset's
+    # defaults changed since) stay in the results file but are left out of the tables.
     from gym_drex.training.bench import config_matches
 
     configs = {(c.key, g.timesteps): g.fit_config(c) for g in found for c in g.cells()}
