@@ -166,8 +166,11 @@ def score(a: argparse.Namespace) -> None:
     if a.no_write:
         return
     base = HERE / "results" / f"fidelity_{_short(a.env)}"
-    base.with_suffix(".json").write_text(json.dumps(
-        {"env": a.env, "demo_return": a.demo_return, "rows": rows}, indent=1) + "\n")
+    from gym_drex._format import atomic_write
+
+    with atomic_write(base.with_suffix(".json"), "w") as f:
+        f.write(json.dumps({"env": a.env, "demo_return": a.demo_return, "rows": rows},
+                           indent=1) + "\n")  # fmt: skip
     n = len(paths)
     fig, axes = plt.subplots(1, n, figsize=(4.5 * n, 4), squeeze=False)
     for ax, p, r in zip(axes[0], paths, rows, strict=True):
