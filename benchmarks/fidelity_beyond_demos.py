@@ -135,7 +135,9 @@ def score(a: argparse.Namespace) -> None:
         per_step = [m(e["obs"], e["act"] if m.uses_action else None) for e in eps]
         learned = np.array([float(x.sum()) for x in per_step])
         learned_by[p] = learned
-        row = {"model": p, "n": len(true), "true_min": float(true.min()),
+        onnx_path = Path(p) / "model.onnx" if Path(p).is_dir() else Path(p)
+        row = {"model": p, "sha256": store.sha256_file(onnx_path), "n": len(true),
+               "true_min": float(true.min()),
                "true_max": float(true.max()), "pearson": pearson(learned, true),
                "spearman": spearman(learned, true),
                "true_at_learned_peak": float(true[np.argmax(learned)]),

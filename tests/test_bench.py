@@ -29,11 +29,12 @@ def test_committed_grids_load():
         "Pendulum-v1/improved/epsilon/seed0",
         "Pendulum-v1/oracle/-/seed0",
     ]
-    # Table 2: 2 envs x (improved, drex, oracle) x 5 seeds, epsilon noise only.
+    # Table 2: 2 envs x (improved, drex, oracle) x 5 seeds, each at its preset's noise.
     assert len(t2.cells()) == 30 and t2.timesteps == 1_000_000
-    assert {c.noise for c in t2.cells()} == {"epsilon", None}
-    # Table 3 adds the other noise types; its epsilon cells are Table 2's.
-    assert len(t3.cells()) == 12 and {c.noise for c in t3.cells()} == {"gaussian", "ou"}
+    assert {(c.variant, c.noise) for c in t2.cells()} == {
+        ("improved", "ou"), ("drex", "epsilon"), ("oracle", None)}
+    # Table 3 adds the other noise types; its ou cells are Table 2's.
+    assert len(t3.cells()) == 12 and {c.noise for c in t3.cells()} == {"gaussian", "epsilon"}
     assert not {c.key for c in t2.cells()} & {c.key for c in t3.cells()}
 
 
@@ -264,10 +265,11 @@ def _table_row(section: str, first_cell: str) -> list[str]:
 
 def test_report_all_variants(tmp_path):
     hc = "HalfCheetah-v5"
-    rows = [_row(hc, "improved", "epsilon", s, 3700 + 100 * s) for s in range(5)]
+    # Table 2 takes each method at its preset's noise: improved ou, baseline epsilon.
+    rows = [_row(hc, "improved", "ou", s, 3700 + 100 * s) for s in range(5)]
     rows += [_row(hc, "drex", "epsilon", s, 1500 + 50 * s) for s in range(5)]
     rows += [_row(hc, "oracle", None, s, 1600 + 10 * s) for s in range(5)]
-    rows += [_row(hc, "improved", n, s, 500 + s, grid="table2") for n in ("gaussian", "ou")
+    rows += [_row(hc, "improved", n, s, 500 + s, grid="table2") for n in ("gaussian", "epsilon")
              for s in range(3)]  # fmt: skip
     results = _write(tmp_path / "table2.jsonl", rows, torn='{"cell": "HalfCh')
     out = write_report([results])
@@ -292,9 +294,9 @@ def test_report_all_variants(tmp_path):
     assert "on the mean: met (higher mean)" in t2
 
     t3 = _section(text, "## 2. Table 3")
-    assert _table_row(t3, hc)[:9] == [hc, "improved", "epsilon", "5", "3900", "158", "0.04",
+    assert _table_row(t3, hc)[:9] == [hc, "improved", "epsilon", "3", "501", "1", "0.00",
                                       "2060", "110"]  # fmt: skip
-    assert "| improved | ou | 3 | 501 | 1 | 0.00 | 1220 | 938 |" in t3
+    assert "| improved | ou | 5 | 3900 | 158 | 0.04 | 1220 | 938 |" in t3
 
     cost = _section(text, "## 3. Cost")
     imp_cost = _table_row(cost, hc)  # the first HalfCheetah row is the improved one
@@ -319,7 +321,7 @@ def test_report_missing_variants_are_shown(tmp_path):
     (grids / "table2.toml").write_text(
         (GRIDS / "table2.toml").read_text().replace("../demos/", f"{GRIDS.parent}/demos/")
     )
-    rows = [_row("Hopper-v5", "improved", "epsilon", s, 900 + s, demo=(1000, 1040))
+    rows = [_row("Hopper-v5", "improved", "ou", s, 900 + s, demo=(1000, 1040))
             for s in range(2)]  # fmt: skip
     results = _write(results_dir / "table2.jsonl", rows)
     text = write_report(results, tmp_path / "out").read_text()  # grids found in ../grids/
@@ -339,7 +341,7 @@ def test_report_missing_variants_are_shown(tmp_path):
     missing = _section(text, "## 5. Planned cells")
     assert "28 of 30 planned cells have no result yet" in missing
     assert "- `Hopper-v5/drex/epsilon/seed0` (1M steps)" in missing
-    assert "`Hopper-v5/improved/epsilon/seed0`" not in missing
+    assert "`Hopper-v5/improved/ou/seed0`" not in missing
     assert (tmp_path / "out" / "REPORT-table2-returns.png").is_file()
 
 

@@ -8,7 +8,8 @@ from gym_drex.training.config import FitConfig
 def test_presets_are_the_design_table():
     imp, base = FitConfig.improved(), FitConfig.drex()
     assert (imp.gamma, imp.eta, imp.clip) == (0.99, 0.1, 50.0)
-    assert (imp.fixed_horizon, imp.horizon, imp.noise) == (True, 1000, "epsilon")
+    assert (imp.fixed_horizon, imp.horizon, imp.noise) == (True, 1000, "ou")
+    assert base.noise == "epsilon"  # D-REX's own noise type
     assert (imp.ensemble_size, imp.normalize_input, imp.output) == (1, True, "tanh")
     assert (base.gamma, base.eta, base.clip, base.fixed_horizon) == (1.0, 0.0, None, False)
     assert (base.ensemble_size, base.normalize_input, base.output) == (3, False, "linear")

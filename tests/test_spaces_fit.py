@@ -61,6 +61,14 @@ def test_discrete_actions_with_an_action_dependent_reward(tmp_path):
     assert r == pytest.approx(float(res.predict(obs[None], np.array([[0.0, 1.0]]))[0]), abs=1e-5)
 
 
+def test_the_default_noise_falls_back_to_epsilon_on_discrete_actions(tmp_path):
+    demos = record("CartPole-v1", lambda o: int(o[2] + 0.5 * o[3] > 0), steps=120)
+    assert tiny_config().noise == "ou"
+    with pytest.warns(UserWarning, match="Discrete actions and `noise` 'ou'.*using noise='epsilon'"):
+        res = gym_drex.fit(demos, config=tiny_config(horizon=100), out_dir=tmp_path / "m")
+    assert res.card["fit_config"]["noise"] == "epsilon"  # the card records what ran
+
+
 def test_gaussian_noise_on_discrete_actions_is_refused_before_training():
     demos = record("CartPole-v1", lambda o: int(o[2] > 0), steps=60)
     with pytest.raises(ValueError, match="`noise` 'gaussian' needs a Box action space"):

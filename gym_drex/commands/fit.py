@@ -74,8 +74,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preset", choices=PRESETS, default="improved",
                    help="improved (source paper) or drex (baseline D-REX)")  # fmt: skip
     p.add_argument(
-        "--noise", choices=NOISE_TYPES, default=None, help="noise type (default: epsilon)"
-    )
+        "--noise", choices=NOISE_TYPES, default=None,
+        help="noise type (default: the preset's; ou for improved, epsilon for drex and for "
+        "discrete actions)",
+    )  # fmt: skip
     p.add_argument("--seed", type=int, default=None, help="seed (default: 0)")
     p.add_argument("--env", default=None, help="env id to roll out in (default: the demos' env_id)")
     p.add_argument(

@@ -32,6 +32,8 @@ __all__ = [
 ]
 
 VARIANTS = ("improved", "drex", "oracle")
+#: Grid noise entry meaning "each variant's own default noise type".
+PRESET_NOISE = "preset"
 
 
 @dataclass(frozen=True)
@@ -82,13 +84,43 @@ class Grid:
 
     def cells(self) -> list[Cell]:
         """Cells in run order: seed-major, so a stopped grid has every variant's
-        first seeds rather than all seeds of one variant."""
+        first seeds rather than all seeds of one variant.
+
+        The noise entry ``"preset"`` stands for each variant's own default noise type
+        (Ornstein-Uhlenbeck for ``improved``, epsilon-greedy for ``drex``); the cell
+        keys name the resolved type, so a cell is the same whichever way it was asked.
+
+        Example:
+            >>> g = Grid(name="t", envs=["E-v0"], variants=["improved", "drex"],
+            ...          noise=["preset", "ou"], seeds=[0], timesteps=1, demos={})
+            >>> [c.key for c in g.cells()]
+            ['E-v0/improved/ou/seed0', 'E-v0/drex/epsilon/seed0', 'E-v0/drex/ou/seed0']
+        """
         out = []
         for seed in self.seeds:
             for env in self.envs:
                 for variant in self.variants:
-                    noises = [None] if variant == "oracle" else self.noise
+                    noises = [None] if variant == "oracle" else self.noises(variant)
                     out.extend(Cell(env, variant, n, seed) for n in noises)
+        return out
+
+    def noises(self, variant: str) -> list[str]:
+        """The grid's noise types for ``variant``, with ``"preset"`` resolved and
+        duplicates dropped (see :meth:`cells`).
+
+        Example:
+            >>> Grid(name="t", envs=[], variants=[], noise=["preset", "epsilon"], seeds=[],
+            ...      timesteps=1, demos={}).noises("drex")
+            ['epsilon']
+        """
+        out: list[str] = []
+        for n in self.noise:
+            if n == PRESET_NOISE:
+                from gym_drex.training.config import FitConfig
+
+                n = FitConfig.preset(variant).noise
+            if n not in out:
+                out.append(n)
         return out
 
     def fingerprint(self, cell: Cell) -> str:
@@ -197,7 +229,7 @@ def load_grid(path: str | os.PathLike) -> Grid:
     bad = [v for v in variants if v not in VARIANTS]
     if bad:
         raise ValueError(f"`variants` in {path.name} should be among {VARIANTS}. Received {bad}")
-    noise = str_list("noise", ["epsilon"])
+    noise = str_list("noise", [PRESET_NOISE])
     seeds = data["seeds"]
     if (not isinstance(seeds, list) or not seeds
             or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds)):  # fmt: skip
@@ -227,7 +259,7 @@ def load_grid(path: str | os.PathLike) -> Grid:
                 raise ValueError(f"`{key}` cannot be set in [fit] of {path.name}: each cell "
                                  f"takes it from the grid's `{source}` list")  # fmt: skip
         for variant in fitted:
-            for n in noise:
+            for n in grid.noises(variant):
                 try:
                     FitConfig.preset(variant, **{**grid.fit, "noise": n})
                 except TypeError as e:

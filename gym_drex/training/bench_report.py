@@ -78,6 +78,15 @@ _VARIANT_NAMES = {
     "oracle": "oracle (true reward)",
 }
 _NOISES = ("epsilon", "gaussian", "ou")
+
+
+def _table2_noise(variant: str) -> str | None:
+    """The noise type of a variant's Table 2 cells: its preset's own (None: oracle)."""
+    if variant == "oracle":
+        return None
+    from gym_drex.training.config import FitConfig
+
+    return FitConfig.preset(variant).noise
 _PHASES = ("bc", "rollouts", "reward", "export")
 
 
@@ -240,8 +249,9 @@ class _Data:
 def _table2(d: _Data, lines: list[str]) -> None:
     lines += ["## 1. Table 2 analogue: ground-truth return of PPO on each reward", ""]
     lines += [
-        "Improved and baseline D-REX use epsilon-greedy noise (the paper's Table 2 setting; "
-        "the other noise types are in Table 3). A cell's score is the mean true return of "
+        f"Each method uses its preset's noise type (improved: {_table2_noise('improved')}, "
+        f"baseline D-REX: {_table2_noise('drex')}; the paper used epsilon-greedy for both, "
+        "see the README's deviations); the other noise types are in Table 3. A cell's score is the mean true return of "
         "its evaluation episodes on the standard base env; avg / max / std are over seeds "
         "(std with ddof 1). Ratios are against the demonstrator's average (blank where "
         "that average is not positive).",
@@ -269,7 +279,7 @@ def _table2(d: _Data, lines: list[str]) -> None:
                      _num(ds["avg"]), _num(ds["max"]), "", "", "",
                      _num(pd.get("avg")), _num(pd.get("max")), "", ""])  # fmt: skip
         for variant in _VARIANTS:
-            noise = None if variant == "oracle" else "epsilon"
+            noise = _table2_noise(variant)
             rs = g.get((variant, noise), [])
             s = _stats([_score(r) for r in rs])
             pv = paper.get(variant, {})
@@ -288,8 +298,8 @@ def _table2(d: _Data, lines: list[str]) -> None:
 
 
 def _goals(env: str, g: dict, ds: dict, pk: str | None) -> list[str]:
-    imp = _stats([_score(r) for r in g.get(("improved", "epsilon"), [])])
-    base = _stats([_score(r) for r in g.get(("drex", "epsilon"), [])])
+    imp = _stats([_score(r) for r in g.get(("improved", _table2_noise("improved")), [])])
+    base = _stats([_score(r) for r in g.get(("drex", _table2_noise("drex")), [])])
     out = []
     if pk in _GOAL_RATIO:
         ratio = _ratio(imp["avg"], ds["avg"])
@@ -323,8 +333,8 @@ def _verdict(ok: bool | None) -> str:
 def _table3(d: _Data, lines: list[str]) -> None:
     lines += ["## 2. Table 3 analogue: noise type (improved preset)", ""]
     lines += [
-        "True return over seeds per noise type; the epsilon rows are Table 2's improved "
-        "cells. Baseline D-REX rows appear only where a grid ran the baseline with "
+        f"True return over seeds per noise type; the {_table2_noise('improved')} rows are "
+        "Table 2's improved cells. Baseline D-REX rows appear only where a grid ran the baseline with "
         "another noise type.",
         "",
     ]
@@ -338,8 +348,8 @@ def _table3(d: _Data, lines: list[str]) -> None:
             for noise in noises:
                 rs = g.get((variant, noise), [])
                 planned = d.planned(env, steps, variant, noise)
-                if variant == "drex" and (noise == "epsilon" or (not rs and not planned)):
-                    continue  # the baseline's epsilon cells are in Table 2
+                if variant == "drex" and (noise == _table2_noise("drex") or not (rs or planned)):
+                    continue  # the baseline's own cells are in Table 2
                 s = _stats([_score(r) for r in rs])
                 pv = paper.get(noise, {}) if variant == "improved" else {}
                 body.append([d.label(env, steps), _VARIANT_NAMES[variant], noise,
@@ -482,7 +492,7 @@ def _plot(d: _Data, path: Path) -> None:
     fig, axes = plt.subplots(1, n, figsize=(max(5.0, 4.2 * n), 4.2), squeeze=False)
     for ax, (env, steps) in zip(axes[0], sections, strict=False):
         g = d.groups[(env, steps)]
-        keys = [(v, None if v == "oracle" else "epsilon") for v in _VARIANTS]
+        keys = [(v, _table2_noise(v)) for v in _VARIANTS]
         extra = set(g) | {(v, n) for (e, st, v, n) in d.planned_count if (e, st) == (env, steps)}
         keys += sorted((k for k in extra if k not in keys), key=lambda k: (k[0], k[1] or ""))
         for i, (variant, noise) in enumerate(keys):
@@ -501,9 +511,8 @@ def _plot(d: _Data, path: Path) -> None:
                     fontsize=8,
                     transform=ax.get_xaxis_transform(),
                 )
-        labels = [variant if noise in (None, "epsilon") and variant != "oracle"
-                  else ("oracle" if variant == "oracle" else f"{variant}\n{noise}")
-                  for variant, noise in keys]  # fmt: skip
+        labels = [variant if noise == _table2_noise(variant)
+                  else f"{variant}\n{noise}" for variant, noise in keys]  # fmt: skip
         labels = [lab.replace("drex", "D-REX") for lab in labels]
         ax.set_xticks(range(len(keys)), labels, fontsize=8)
         demos = d.demo_returns(env)

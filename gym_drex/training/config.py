@@ -11,10 +11,12 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-__all__ = ["FitConfig", "NOISE_TYPES", "PRESETS"]
+__all__ = ["FitConfig", "NOISE_TYPES", "PRESETS", "DEFAULT_NOISE"]
 
 NOISE_TYPES = ("epsilon", "gaussian", "ou")
 PRESETS = ("improved", "drex")
+#: The improved preset's noise type (epsilon-greedy where the actions are discrete).
+DEFAULT_NOISE = "ou"
 
 
 def _f(default: Any, help: str, **kw: Any) -> Any:
@@ -32,8 +34,8 @@ class FitConfig:
     Example:
         >>> FitConfig.drex().gamma, FitConfig.improved().gamma
         (1.0, 0.99)
-        >>> FitConfig.improved(noise="ou", seed=3).noise
-        'ou'
+        >>> FitConfig.improved(noise="gaussian", seed=3).noise
+        'gaussian'
         >>> FitConfig(eta=1.5)
         Traceback (most recent call last):
         ...
@@ -53,7 +55,10 @@ class FitConfig:
     bc_val_fraction: float = _f(0.1, "Fraction of demo transitions held out for BC early stopping.")
     # -- 2. noise injection and rollouts
     noise: Literal["epsilon", "gaussian", "ou"] = _f(
-        "epsilon", "Noise type: epsilon (greedy), gaussian (action) or ou (Ornstein-Uhlenbeck)."
+        DEFAULT_NOISE,
+        "Noise type: epsilon (greedy), gaussian (action) or ou (Ornstein-Uhlenbeck). "
+        "improved: ou, or epsilon for discrete actions (README, deviations); baseline: "
+        "epsilon, as in D-REX.",
     )
     noise_levels: int = _f(20, "Number of noise levels, evenly spaced in [0, max_noise].")
     max_noise: float = _f(0.95, "Highest noise level (levels run from 0 to this, just under 1).")
@@ -160,10 +165,12 @@ class FitConfig:
         """The source paper's improved recipe (the default).
 
         Discounted (gamma 0.99), noise-tolerant (eta 0.1), clipped (50) preferences;
-        fixed-horizon rollouts; one normalised tanh reward net. Our one deviation: the
-        net has no hidden layer (``tanh(w . standardise(s') + b) + 1``, weight decay
-        0.1), because the paper's 2x256 MLP scored the demonstrator's own states above
-        faster running and above running backwards (README, "Deviations").
+        fixed-horizon rollouts; one normalised tanh reward net. Two deviations, both
+        measured (README, "Deviations"): the net has no hidden layer
+        (``tanh(w . standardise(s') + b) + 1``, weight decay 0.1), because the paper's
+        2x256 MLP scored the demonstrator's own states above faster running and above
+        running backwards; and the noise is Ornstein-Uhlenbeck, because PPO on the
+        epsilon-greedy reward held a fixed pose instead of running.
 
         Example:
             >>> FitConfig.improved().ensemble_size
@@ -175,17 +182,17 @@ class FitConfig:
     def drex(cls, **overrides: Any) -> FitConfig:
         """Baseline D-REX (Brown et al., CoRL 2019), kept for comparison.
 
-        Undiscounted sums, eta 0 (plain Bradley-Terry), no clip, variable-horizon
-        rollouts, an ensemble of 3 linear-output 2x256 MLPs without input normalisation,
-        and the raw (unshifted) output.
+        Epsilon-greedy noise, undiscounted sums, eta 0 (plain Bradley-Terry), no clip,
+        variable-horizon rollouts, an ensemble of 3 linear-output 2x256 MLPs without
+        input normalisation, and the raw (unshifted) output.
 
         Example:
             >>> c = FitConfig.drex()
-            >>> (c.eta, c.clip, c.fixed_horizon, c.ensemble_size, c.output)
-            (0.0, None, False, 3, 'linear')
+            >>> (c.noise, c.eta, c.clip, c.fixed_horizon, c.ensemble_size, c.output)
+            ('epsilon', 0.0, None, False, 3, 'linear')
         """
         base = dict(
-            gamma=1.0, eta=0.0, clip=None, fixed_horizon=False,
+            noise="epsilon", gamma=1.0, eta=0.0, clip=None, fixed_horizon=False,
             ensemble_size=3, normalize_input=False, output="linear", nonnegative=False,
             reward_hidden=(256, 256), reward_lr=1e-4, reward_weight_decay=1e-4,
         )  # fmt: skip
