@@ -462,3 +462,14 @@ def test_changed_preset_defaults_rerun_cells(tmp_path):
     assert "| 500.0 |" in text.split("## 6. Superseded")[1]  # still listed: every run counts
     assert "Hopper-v5/improved/epsilon/seed0" not in text.split("## 5.")[1].split("## 6.")[0]
     assert "900" in text.split("## 5.")[0]  # the current line is in the tables
+
+
+def test_preset_noise_resolves_per_variant_and_action_space():
+    grid = Grid(name="g", envs=["Pendulum-v1", "CartPole-v1"], variants=["improved", "drex"],
+                noise=["preset"], seeds=[0], timesteps=64, demos={})  # fmt: skip
+    assert [c.key for c in grid.cells()] == [
+        "Pendulum-v1/improved/ou/seed0", "Pendulum-v1/drex/epsilon/seed0",
+        # discrete actions: the fit falls back to epsilon-greedy, so the cell says so
+        "CartPole-v1/improved/epsilon/seed0", "CartPole-v1/drex/epsilon/seed0",
+    ]  # fmt: skip
+    assert [grid.fit_config(c)["noise"] for c in grid.cells()] == ["ou"] + ["epsilon"] * 3

@@ -12,6 +12,7 @@ Executors: ``local`` (a process pool, one torch thread per worker) and ``ray``
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import platform
@@ -34,6 +35,25 @@ __all__ = [
 VARIANTS = ("improved", "drex", "oracle")
 #: Grid noise entry meaning "each variant's own default noise type".
 PRESET_NOISE = "preset"
+
+
+@functools.lru_cache(maxsize=None)
+def _discrete_actions(env_id: str) -> bool:
+    """Whether ``env_id``'s action space is not a Box (False if the env cannot be made:
+    :func:`load_grid` reports unknown envs)."""
+    import gymnasium as gym
+
+    try:
+        from gym_drex.training.rollouts import env_spec
+
+        env_spec(env_id)  # imports the module of a module:EnvId id
+        env = gym.make(env_id)
+    except Exception:  # noqa: BLE001 - an unknown env is load_grid's error to raise
+        return False
+    try:
+        return not isinstance(env.action_space, gym.spaces.Box)
+    finally:
+        env.close()
 
 
 @dataclass(frozen=True)
@@ -100,25 +120,29 @@ class Grid:
         for seed in self.seeds:
             for env in self.envs:
                 for variant in self.variants:
-                    noises = [None] if variant == "oracle" else self.noises(variant)
+                    noises = [None] if variant == "oracle" else self.noises(variant, env)
                     out.extend(Cell(env, variant, n, seed) for n in noises)
         return out
 
-    def noises(self, variant: str) -> list[str]:
+    def noises(self, variant: str, env_id: str | None = None) -> list[str]:
         """The grid's noise types for ``variant``, with ``"preset"`` resolved and
-        duplicates dropped (see :meth:`cells`).
+        duplicates dropped (see :meth:`cells`). With ``env_id``, ``"preset"`` on an env
+        with discrete actions resolves to epsilon-greedy, as the fit itself does.
 
         Example:
-            >>> Grid(name="t", envs=[], variants=[], noise=["preset", "epsilon"], seeds=[],
-            ...      timesteps=1, demos={}).noises("drex")
-            ['epsilon']
+            >>> g = Grid(name="t", envs=[], variants=[], noise=["preset", "epsilon"],
+            ...          seeds=[], timesteps=1, demos={})
+            >>> g.noises("drex"), g.noises("improved"), g.noises("improved", "CartPole-v1")
+            (['epsilon'], ['ou', 'epsilon'], ['epsilon'])
         """
+        from gym_drex.training.config import DEFAULT_NOISE, FitConfig
+
         out: list[str] = []
         for n in self.noise:
             if n == PRESET_NOISE:
-                from gym_drex.training.config import FitConfig
-
                 n = FitConfig.preset(variant).noise
+                if n == DEFAULT_NOISE and env_id is not None and _discrete_actions(env_id):
+                    n = "epsilon"
             if n not in out:
                 out.append(n)
         return out
