@@ -64,7 +64,8 @@ def test_discrete_actions_with_an_action_dependent_reward(tmp_path):
 def test_the_default_noise_falls_back_to_epsilon_on_discrete_actions(tmp_path):
     demos = record("CartPole-v1", lambda o: int(o[2] + 0.5 * o[3] > 0), steps=120)
     assert tiny_config().noise == "ou"
-    with pytest.warns(UserWarning, match="Discrete actions and `noise` 'ou'.*using noise='epsilon'"):
+    msg = "Discrete actions and `noise` 'ou'.*using noise='epsilon'"
+    with pytest.warns(UserWarning, match=msg):
         res = gym_drex.fit(demos, config=tiny_config(horizon=100), out_dir=tmp_path / "m")
     assert res.card["fit_config"]["noise"] == "epsilon"  # the card records what ran
 

@@ -37,17 +37,14 @@ VARIANTS = ("improved", "drex", "oracle")
 PRESET_NOISE = "preset"
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _discrete_actions(env_id: str) -> bool:
     """Whether ``env_id``'s action space is not a Box (False if the env cannot be made:
     :func:`load_grid` reports unknown envs)."""
     import gymnasium as gym
 
     try:
-        from gym_drex.training.rollouts import env_spec
-
-        env_spec(env_id)  # imports the module of a module:EnvId id
-        env = gym.make(env_id)
+        env = gym.make(env_id)  # a module:EnvId id imports its module
     except Exception:  # noqa: BLE001 - an unknown env is load_grid's error to raise
         return False
     try:

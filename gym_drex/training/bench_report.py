@@ -78,6 +78,7 @@ _VARIANT_NAMES = {
     "oracle": "oracle (true reward)",
 }
 _NOISES = ("epsilon", "gaussian", "ou")
+_PHASES = ("bc", "rollouts", "reward", "export")
 
 
 def _table2_noise(variant: str) -> str | None:
@@ -87,7 +88,6 @@ def _table2_noise(variant: str) -> str | None:
     from gym_drex.training.config import FitConfig
 
     return FitConfig.preset(variant).noise
-_PHASES = ("bc", "rollouts", "reward", "export")
 
 
 # --------------------------------------------------------------------------- reading
@@ -251,10 +251,10 @@ def _table2(d: _Data, lines: list[str]) -> None:
     lines += [
         f"Each method uses its preset's noise type (improved: {_table2_noise('improved')}, "
         f"baseline D-REX: {_table2_noise('drex')}; the paper used epsilon-greedy for both, "
-        "see the README's deviations); the other noise types are in Table 3. A cell's score is the mean true return of "
-        "its evaluation episodes on the standard base env; avg / max / std are over seeds "
-        "(std with ddof 1). Ratios are against the demonstrator's average (blank where "
-        "that average is not positive).",
+        "see the README's deviations); the other noise types are in Table 3. A cell's "
+        "score is the mean true return of its evaluation episodes on the standard base "
+        "env; avg / max / std are over seeds (std with ddof 1). Ratios are against the "
+        "demonstrator's average (blank where that average is not positive).",
         "",
     ]
     for env, steps in d.sections():
@@ -334,8 +334,8 @@ def _table3(d: _Data, lines: list[str]) -> None:
     lines += ["## 2. Table 3 analogue: noise type (improved preset)", ""]
     lines += [
         f"True return over seeds per noise type; the {_table2_noise('improved')} rows are "
-        "Table 2's improved cells. Baseline D-REX rows appear only where a grid ran the baseline with "
-        "another noise type.",
+        "Table 2's improved cells. Baseline D-REX rows appear only where a grid ran the "
+        "baseline with another noise type.",
         "",
     ]
     header = ["env", "variant", "noise", "n", "avg", "std", "std/mean", "paper avg", "paper std"]
