@@ -51,7 +51,7 @@ def test_dict_observations_fit_and_wrap(tmp_path):
 
 def test_discrete_actions_with_an_action_dependent_reward(tmp_path):
     demos = record("CartPole-v1", lambda o: int(o[2] + 0.5 * o[3] > 0), steps=120)
-    cfg = tiny_config(use_action=True, horizon=100)
+    cfg = tiny_config(use_action=True, horizon=100, noise="epsilon")
     res = gym_drex.fit(demos, config=cfg, out_dir=tmp_path / "m")
     model = RewardModel.load(res.out_dir)
     assert model.uses_action and model.act_dim == 2  # one-hot, as the wrapper flattens
