@@ -38,17 +38,17 @@ PRESET_NOISE = "preset"
 
 
 @functools.cache
-def _discrete_actions(env_id: str) -> bool:
-    """Whether ``env_id``'s action space is not a Box (False if the env cannot be made:
+def _box_actions(env_id: str) -> bool:
+    """Whether ``env_id``'s action space is a Box (True if the env cannot be made:
     :func:`load_grid` reports unknown envs)."""
     import gymnasium as gym
 
     try:
         env = gym.make(env_id)  # a module:EnvId id imports its module
     except Exception:  # noqa: BLE001 - an unknown env is load_grid's error to raise
-        return False
+        return True
     try:
-        return not isinstance(env.action_space, gym.spaces.Box)
+        return isinstance(env.action_space, gym.spaces.Box)
     finally:
         env.close()
 
@@ -132,14 +132,14 @@ class Grid:
             >>> g.noises("drex"), g.noises("improved"), g.noises("improved", "CartPole-v1")
             (['epsilon'], ['ou', 'epsilon'], ['epsilon'])
         """
-        from gym_drex.training.config import DEFAULT_NOISE, FitConfig
+        from gym_drex.training.config import FitConfig, noise_for_actions
 
         out: list[str] = []
         for n in self.noise:
             if n == PRESET_NOISE:
                 n = FitConfig.preset(variant).noise
-                if n == DEFAULT_NOISE and env_id is not None and _discrete_actions(env_id):
-                    n = "epsilon"
+                if env_id is not None:
+                    n = noise_for_actions(n, _box_actions(env_id))
             if n not in out:
                 out.append(n)
         return out

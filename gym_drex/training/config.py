@@ -11,12 +11,23 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-__all__ = ["FitConfig", "NOISE_TYPES", "PRESETS", "DEFAULT_NOISE"]
+__all__ = ["FitConfig", "NOISE_TYPES", "PRESETS", "DEFAULT_NOISE", "noise_for_actions"]
 
 NOISE_TYPES = ("epsilon", "gaussian", "ou")
 PRESETS = ("improved", "drex")
 #: The improved preset's noise type (epsilon-greedy where the actions are discrete).
 DEFAULT_NOISE = "ou"
+
+
+def noise_for_actions(noise: str, box_actions: bool) -> str:
+    """The noise type a fit runs: the improved preset's OU noise becomes epsilon-greedy
+    where the actions are not a Box (the only type defined there); others are kept.
+
+    Example:
+        >>> noise_for_actions("ou", box_actions=False), noise_for_actions("ou", True)
+        ('epsilon', 'ou')
+    """
+    return "epsilon" if noise == DEFAULT_NOISE and not box_actions else noise
 
 
 def _f(default: Any, help: str, **kw: Any) -> Any:

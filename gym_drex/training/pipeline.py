@@ -27,7 +27,7 @@ import torch
 from gym_drex._format import CARD_FILENAME, MODEL_FILENAME, atomic_dir, space_to_json
 from gym_drex.demos import Demonstrations
 from gym_drex.training.bc import train_bc
-from gym_drex.training.config import DEFAULT_NOISE, FitConfig
+from gym_drex.training.config import FitConfig, noise_for_actions
 from gym_drex.training.export import check_parity, to_onnx
 from gym_drex.training.preferences import SnippetBank, _flat_actions, sample_pairs
 from gym_drex.training.report import fidelity, plot_report
@@ -193,15 +193,14 @@ def fit(
         demos.validate(probe, min_length=1)
     finally:
         probe.close()
-    if config.noise == DEFAULT_NOISE and not isinstance(act_space, gym.spaces.Box):
-        # The improved preset's OU noise is for continuous actions; on discrete ones the
-        # preset falls back to epsilon-greedy (recorded in the card's config).
+    noise = noise_for_actions(config.noise, isinstance(act_space, gym.spaces.Box))
+    if noise != config.noise:  # recorded in the card's config
         warnings.warn(
-            f"{env_id} has {type(act_space).__name__} actions and `noise` {DEFAULT_NOISE!r} "
-            "needs a Box action space: using noise='epsilon'",
+            f"{env_id} has {type(act_space).__name__} actions and `noise` {config.noise!r} "
+            f"needs a Box action space: using noise={noise!r}",
             stacklevel=2,
         )
-        config = dataclasses.replace(config, noise="epsilon")
+        config = dataclasses.replace(config, noise=noise)
     if config.noise != "epsilon" and not isinstance(act_space, gym.spaces.Box):
         raise ValueError(
             f"`noise` {config.noise!r} needs a Box action space; {env_id} has "
