@@ -43,35 +43,19 @@ def _standardisation(model_path: str) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def _episodes(model, venv, env_id: str, reward, stats, episodes: int, seed: int) -> dict:
-    import gymnasium as gym
+    from fidelity_beyond_demos import play  # the sibling script's episode player
 
-    from gym_drex.training.rollouts import flatten_obs
-
-    env = gym.make(env_id)
-    true, learned, lengths, zmax, zarg = [], [], [], [], []
-    try:
-        for ep in range(episodes):
-            obs, _ = env.reset(seed=seed + ep)
-            done, ret, lret, n, zs = False, 0.0, 0.0, 0, []
-            while not done:
-                action, _ = model.predict(venv.normalize_obs(obs), deterministic=True)
-                obs, r, term, trunc, _ = env.step(action)
-                s = flatten_obs(env.observation_space, obs)
-                ret += float(r)
-                lret += float(reward(s[None])[0])
-                if stats is not None:
-                    zs.append(np.abs((s - stats[0]) / stats[1]))
-                n += 1
-                done = term or trunc
-            true.append(ret)
-            learned.append(lret / n)
-            lengths.append(n)
-            if zs:
-                z = np.max(np.stack(zs), 0)
-                zmax.append(float(z.max()))
-                zarg.append(int(z.argmax()))
-    finally:
-        env.close()
+    eps = play(model, venv, env_id, episodes, seed)
+    true = [e["true"] for e in eps]
+    learned = [float(reward(e["obs"], e["act"] if reward.uses_action else None).mean())
+               for e in eps]  # fmt: skip
+    lengths = [len(e["obs"]) for e in eps]
+    zmax, zarg = [], []
+    if stats is not None:
+        for e in eps:
+            z = np.abs((e["obs"] - stats[0]) / stats[1]).max(0)
+            zmax.append(float(z.max()))
+            zarg.append(int(z.argmax()))
     return {
         "true_returns": true, "true_mean": float(np.mean(true)),
         "learned_per_step": learned, "lengths": lengths,
