@@ -473,3 +473,26 @@ def test_preset_noise_resolves_per_variant_and_action_space():
         "CartPole-v1/improved/epsilon/seed0", "CartPole-v1/drex/epsilon/seed0",
     ]  # fmt: skip
     assert [grid.fit_config(c)["noise"] for c in grid.cells()] == ["ou"] + ["epsilon"] * 3
+
+
+def test_offset_rule_added_later_reruns_only_the_cells_it_changes(tmp_path):
+    """Lines fitted before the ``offset`` knob existed ran the floor rule: on Hopper,
+    where the improved preset now fits the absorbing offset, they are superseded; on
+    HalfCheetah, which never terminates, the fit resolves to the floor, so they count."""
+    grid = Grid(name="g", envs=["HalfCheetah-v5", "Hopper-v5"], variants=["improved"],
+                noise=["ou"], seeds=[0], timesteps=64,
+                demos={"HalfCheetah-v5": "c.npz", "Hopper-v5": "h.npz"})  # fmt: skip
+    cheetah, hopper = grid.cells()
+    assert grid.fit_config(cheetah)["offset"] == "floor"
+    assert grid.fit_config(hopper)["offset"] == "absorbing"
+    rows = []
+    for cell in (cheetah, hopper):
+        row = _row(cell.env_id, "improved", "ou", 0, 100.0, grid="g")
+        row["timesteps"] = 64
+        row["fit"]["config"] = {k: v for k, v in grid.fit_config(cell).items() if k != "offset"}
+        rows.append(row)
+    results = _write(tmp_path / "r.jsonl", rows)
+    configs = {c.key: grid.fit_config(c) for c in grid.cells()}
+    assert done_cells(results, configs=configs) == {cheetah.key}
+    text = write_report(results, tmp_path / "rep", grids=[grid]).read_text()
+    assert "offset floor -> absorbing" in text.split("## 6. Superseded")[1]

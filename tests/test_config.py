@@ -51,3 +51,13 @@ def test_bad_values_name_the_knob(kw, name):
 def test_unknown_preset_suggests():
     with pytest.raises(ValueError, match="Did you mean 'drex'"):
         FitConfig.preset("dreks")
+
+
+def test_offset_rule():
+    assert FitConfig.improved().offset == "absorbing"
+    assert FitConfig.drex().offset == "floor"
+    with pytest.raises(ValueError, match="`offset` should be one of"):
+        FitConfig(offset="zero")
+    old = FitConfig.improved().to_dict()
+    del old["offset"]  # recorded before the knob existed: it ran the floor rule
+    assert FitConfig.from_dict(old).offset == "floor"

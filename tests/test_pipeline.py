@@ -1,5 +1,6 @@
 """End-to-end fits on tiny configs (seconds each) and the pipeline's guarantees."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -226,3 +227,37 @@ def test_cli_fit_end_to_end(demos, tmp_path):
     assert "gym-drex fit" in card["command"]
     again = subprocess.run(cmd + ["--quiet"], capture_output=True, text=True, env=env, timeout=120)
     assert again.returncode == 1 and "--force" in again.stderr and again.stdout == ""
+
+
+def test_absorbing_offset_zeroes_the_states_after_termination(monkeypatch):
+    """Hopper's fixed-horizon rollouts run past the fall: with the improved preset the
+    states after each rollout's would-be termination score 0 on average, so a
+    terminating env pays PPO for surviving only where standing up beats lying down."""
+    env = gym.make("Hopper-v5")
+    eps = []
+    for i in range(2):
+        o, _ = env.reset(seed=i)
+        obs, acts, rews = [o], [], []
+        for _ in range(40):
+            a = np.zeros(3, np.float32)
+            o, r, *_ = env.step(a)
+            obs.append(o), acts.append(a), rews.append(r)
+        eps.append({"obs": np.array(obs), "acts": np.array(acts), "rews": np.array(rews)})
+    demos = gym_drex.Demonstrations.from_episodes("Hopper-v5", eps)
+    seen = []
+    real = pipeline.collect_rollouts
+    monkeypatch.setattr(pipeline, "collect_rollouts",
+                        lambda *a, **kw: seen.append(real(*a, **kw)) or seen[-1])  # fmt: skip
+    cfg = tiny_config(horizon=150, reward_hidden=(), max_noise=0.9, noise_margin=0.3)
+    res = gym_drex.fit(demos, config=cfg)
+    train = seen[0]
+    after = np.concatenate([r.obs[r.ended + 1 :] for r in train if r.ended is not None])
+    assert res.report["rollout_lengths"]["ended"] == sum(r.ended is not None for r in train) > 0
+    assert res.report["config"]["offset"] == "absorbing"
+    assert abs(float(res.predict(after).mean())) < 1e-5
+    assert res.report["reward_offset"] != 1.0
+    # The same demos with the floor rule: tanh + 1.
+    floor = gym_drex.fit(demos, config=dataclasses.replace(cfg, offset="floor"))
+    assert floor.report["reward_offset"] == 1.0
+    np.testing.assert_allclose(floor.predict(after) - 1.0, res.predict(after)
+                               - res.report["reward_offset"], atol=1e-6)  # fmt: skip

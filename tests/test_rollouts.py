@@ -24,6 +24,19 @@ def test_fixed_horizon_hopper_runs_the_whole_horizon():
     assert r.length == 200 and r.obs.shape == (201, 11)
 
 
+def test_fixed_horizon_records_where_the_standard_env_would_have_ended():
+    """Same seed and noise: the fixed-horizon rollout's ``ended`` is the step at which
+    the variable-horizon (standard) episode terminates."""
+    kw = dict(noise="epsilon", horizon=200, seed=0)
+    (fixed,) = collect_rollouts("Hopper-v5", zeros(3), [0.9], fixed_horizon=True, **kw)
+    (real,) = collect_rollouts("Hopper-v5", zeros(3), [0.9], fixed_horizon=False, **kw)
+    assert fixed.ended is not None and fixed.ended == real.length < 200
+    np.testing.assert_array_equal(fixed.obs[: real.length + 1], real.obs)
+    assert real.ended is None  # variable horizon: the episode itself ended
+    (run,) = collect_rollouts("HalfCheetah-v5", zeros(6), [0.9], fixed_horizon=True, **kw)
+    assert run.ended is None  # no termination condition to pass
+
+
 def test_variable_horizon_ends_with_the_episode():
     (r,) = collect_rollouts("Hopper-v5", zeros(3), [0.9], noise="epsilon", horizon=200,
                             fixed_horizon=False, seed=0)  # fmt: skip
@@ -40,6 +53,7 @@ def test_absorbing_padding_for_envs_without_the_option():
     assert r.obs.shape == (101, 4)
     assert np.all(r.obs[r.length :] == r.obs[r.length])
     assert np.all(r.true_rews[r.length :] == 0)
+    assert r.ended is None  # padded, not watched: the offset keeps its floor here
 
 
 def test_rollouts_do_not_depend_on_batching_and_are_seeded():

@@ -38,6 +38,18 @@ PRESET_NOISE = "preset"
 
 
 @functools.cache
+def _watches_termination(env_id: str, fixed_horizon: bool) -> bool:
+    """:func:`~gym_drex.training.rollouts.watches_termination`, False for an env that
+    cannot be resolved (:func:`load_grid` reports unknown envs)."""
+    from gym_drex.training.rollouts import watches_termination
+
+    try:
+        return watches_termination(env_id, fixed_horizon)
+    except Exception:  # noqa: BLE001 - an unknown env is load_grid's error to raise
+        return False
+
+
+@functools.cache
 def _box_actions(env_id: str) -> bool:
     """Whether ``env_id``'s action space is a Box (True if the env cannot be made:
     :func:`load_grid` reports unknown envs)."""
@@ -181,10 +193,11 @@ class Grid:
         """
         if cell.variant == "oracle":
             return None
-        from gym_drex.training.config import FitConfig
+        from gym_drex.training.config import FitConfig, offset_for_env
 
         cfg = FitConfig.preset(cell.variant, **{**self.fit, "seed": cell.seed, "noise": cell.noise})
-        return cfg.to_dict()
+        offset = offset_for_env(cfg.offset, _watches_termination(cell.env_id, cfg.fixed_horizon))
+        return {**cfg.to_dict(), "offset": offset}  # as the fit resolves and records it
 
     def demos_path(self, env_id: str) -> Path:
         """The demos file of ``env_id``, relative paths taken from the grid file's folder.
@@ -362,15 +375,21 @@ def config_matches(row: dict[str, Any], config: dict[str, Any] | None) -> bool:
 
 
 def knobs_match(recorded: dict[str, Any], config: dict[str, Any]) -> bool:
-    """Whether a recorded FitConfig dict agrees with ``config`` on the knobs it has (a
-    knob added since is assumed to default to the old behaviour).
+    """Whether a recorded FitConfig dict agrees with ``config`` on the knobs it has. A
+    knob of :data:`~gym_drex.training.config.LEGACY_KNOBS` it lacks is compared at its
+    old value; any other knob added since is assumed to default to the old behaviour.
 
     Example:
         >>> knobs_match({"seed": 0}, {"seed": 0, "new_knob": 1})
         True
         >>> knobs_match({"seed": 1}, {"seed": 0})
         False
+        >>> knobs_match({"seed": 0}, {"seed": 0, "offset": "absorbing"})
+        False
     """
+    from gym_drex.training.config import LEGACY_KNOBS
+
+    recorded = {**LEGACY_KNOBS, **recorded}
     return all(recorded[k] == v for k, v in config.items() if k in recorded)
 
 

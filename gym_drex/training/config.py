@@ -11,7 +11,10 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-__all__ = ["FitConfig", "NOISE_TYPES", "PRESETS", "DEFAULT_NOISE", "noise_for_actions"]
+__all__ = [
+    "FitConfig", "NOISE_TYPES", "PRESETS", "DEFAULT_NOISE", "OFFSET_RULES", "LEGACY_KNOBS",
+    "noise_for_actions", "offset_for_env",
+]  # fmt: skip
 
 NOISE_TYPES = ("epsilon", "gaussian", "ou")
 PRESETS = ("improved", "drex")
@@ -28,6 +31,25 @@ def noise_for_actions(noise: str, box_actions: bool) -> str:
         ('epsilon', 'ou')
     """
     return "epsilon" if noise == DEFAULT_NOISE and not box_actions else noise
+
+
+#: How the trained reward is shifted (``FitConfig.offset``).
+OFFSET_RULES = ("floor", "absorbing")
+#: Knobs added after results were recorded, with the value that reproduces what ran
+#: before they existed: a recorded config without the knob is compared as if it had it.
+LEGACY_KNOBS: dict[str, Any] = {"offset": "floor"}
+
+
+def offset_for_env(offset: str, watches_termination: bool) -> str:
+    """The offset rule a fit runs: ``"absorbing"`` needs rollouts that run past the
+    env's termination condition (fixed horizon on an env with a
+    ``terminate_when_unhealthy`` option); elsewhere it is ``"floor"``.
+
+    Example:
+        >>> offset_for_env("absorbing", False), offset_for_env("absorbing", True)
+        ('floor', 'absorbing')
+    """
+    return "floor" if offset == "absorbing" and not watches_termination else offset
 
 
 def _f(default: Any, help: str, **kw: Any) -> Any:
@@ -105,9 +127,18 @@ class FitConfig:
     output: Literal["tanh", "linear"] = _f("tanh", "Output activation of the reward net.")
     nonnegative: bool = _f(
         True,
-        "Shift the trained reward to be >= 0 (tanh + 1; a linear net minus its smallest value on "
-        "the rollouts). Preferences ignore constants; PPO in envs that terminate does not: a "
-        "negative reward teaches it to end episodes early.",
+        "Shift the trained reward by a constant (offset says which). Preferences ignore "
+        "constants; PPO in envs that terminate does not: the constant is what each step of "
+        "survival is worth, and a reward below 0 teaches it to end episodes early.",
+    )
+    offset: Literal["floor", "absorbing"] = _f(
+        "absorbing",
+        "The constant added with nonnegative. floor: the reward is >= 0 (tanh + 1; a linear "
+        "net minus its smallest value on the rollouts). absorbing "
+        "(improved): where the fixed-horizon rollouts ran past the env's termination "
+        "(terminate_when_unhealthy=False), the states after it score 0 on average, so "
+        "ending an episode is worth what the rollouts' fallen states were; elsewhere "
+        "floor. Preferences cannot see the constant; a terminating env's PPO can (README).",
     )
     use_action: bool = _f(False, "Reward depends on the action too: R(s', a) instead of R(s').")
     reward_lr: float = _f(1e-2, "Adam learning rate of the reward net (baseline: 1e-4).")
@@ -146,6 +177,7 @@ class FitConfig:
         check(self.reward_min_delta >= 0, "reward_min_delta", ">= 0")
         check(self.noise in NOISE_TYPES, "noise", f"one of {NOISE_TYPES}")
         check(self.output in ("tanh", "linear"), "output", "'tanh' or 'linear'")
+        check(self.offset in OFFSET_RULES, "offset", f"one of {OFFSET_RULES}")
         check(0 <= self.eta < 1, "eta", "in [0, 1)")
         check(0 < self.gamma <= 1, "gamma", "in (0, 1]")
         check(self.clip is None or self.clip > 0, "clip", "positive or None")
@@ -176,12 +208,14 @@ class FitConfig:
         """The source paper's improved recipe (the default).
 
         Discounted (gamma 0.99), noise-tolerant (eta 0.1), clipped (50) preferences;
-        fixed-horizon rollouts; one normalised tanh reward net. Two deviations, both
+        fixed-horizon rollouts; one normalised tanh reward net. Three deviations, all
         measured (README, "Deviations"): the net has no hidden layer
-        (``tanh(w . standardise(s') + b) + 1``, weight decay 0.1), because the paper's
+        (``tanh(w . standardise(s') + b) + c``, weight decay 0.1), because the paper's
         2x256 MLP scored the demonstrator's own states above faster running and above
-        running backwards; and the noise is Ornstein-Uhlenbeck, because PPO on the
-        epsilon-greedy reward held a fixed pose instead of running.
+        running backwards; the noise is Ornstein-Uhlenbeck, because PPO on the
+        epsilon-greedy reward held a fixed pose instead of running; and where the
+        rollouts run past a termination, ``c`` makes the states after it score 0
+        (``offset="absorbing"``), because with ``c = 1`` PPO on Hopper stood still.
 
         Example:
             >>> FitConfig.improved().ensemble_size
@@ -205,6 +239,7 @@ class FitConfig:
         base = dict(
             noise="epsilon", gamma=1.0, eta=0.0, clip=None, fixed_horizon=False,
             ensemble_size=3, normalize_input=False, output="linear", nonnegative=False,
+            offset="floor",
             reward_hidden=(256, 256), reward_lr=1e-4, reward_weight_decay=1e-4,
         )  # fmt: skip
         base.update(overrides)
@@ -239,17 +274,22 @@ class FitConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FitConfig:
-        """Inverse of :meth:`to_dict`; unknown keys are an error.
+        """Inverse of :meth:`to_dict`; unknown keys are an error. A knob of
+        :data:`LEGACY_KNOBS` that ``d`` lacks (a config recorded before the knob
+        existed) takes its old value, so the dict still describes what ran.
 
         Example:
             >>> FitConfig.from_dict(FitConfig.drex().to_dict()) == FitConfig.drex()
             True
+            >>> old = FitConfig.improved().to_dict(); del old["offset"]
+            >>> FitConfig.from_dict(old).offset
+            'floor'
         """
         names = {f.name: f for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - set(names))
         if unknown:
             raise ValueError(f"unknown FitConfig field(s) {unknown}; known: {sorted(names)}")
-        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in {**LEGACY_KNOBS, **d}.items()}
         return cls(**kw)
 
     @property

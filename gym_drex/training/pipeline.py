@@ -27,12 +27,12 @@ import torch
 from gym_drex._format import CARD_FILENAME, MODEL_FILENAME, atomic_dir, space_to_json
 from gym_drex.demos import Demonstrations
 from gym_drex.training.bc import train_bc
-from gym_drex.training.config import FitConfig, noise_for_actions
+from gym_drex.training.config import FitConfig, noise_for_actions, offset_for_env
 from gym_drex.training.export import check_parity, to_onnx
 from gym_drex.training.preferences import SnippetBank, _flat_actions, sample_pairs
 from gym_drex.training.report import fidelity, plot_report
 from gym_drex.training.reward_net import RewardEnsemble, train_reward
-from gym_drex.training.rollouts import Rollout, collect_rollouts, env_spec
+from gym_drex.training.rollouts import Rollout, collect_rollouts, env_spec, watches_termination
 
 __all__ = ["fit", "FitResult", "default_model_id"]
 
@@ -193,6 +193,10 @@ def fit(
         demos.validate(probe, min_length=1)
     finally:
         probe.close()
+    # The absorbing offset needs rollouts that pass a termination: the card records
+    # the rule that ran.
+    offset = offset_for_env(config.offset, watches_termination(env_id, config.fixed_horizon))
+    config = dataclasses.replace(config, offset=offset)
     noise = noise_for_actions(config.noise, isinstance(act_space, gym.spaces.Box))
     if noise != config.noise:  # recorded in the card's config
         warnings.warn(
@@ -271,7 +275,9 @@ def fit(
             progress=lambda e, row: bar.update(1, val_acc=f"{row['val_accuracy']:.3f}"),
         )  # fmt: skip
         if config.nonnegative:
-            learned.reward.offset.fill_(_nonnegative_offset(learned.reward, bank, config.output))
+            learned.reward.offset.fill_(
+                _offset(learned.reward, bank, config.output, config.offset, rollouts)
+            )
         times["reward"] = time.perf_counter() - t
 
         # 5. Export to ONNX, checked against torch.
@@ -320,7 +326,9 @@ def fit(
         "held_out": {k: fid[k] for k in ("pearson", "spearman", "n_trajectories", "per_level")},
         "train_rollouts": {k: train_fid[k] for k in ("pearson", "spearman", "n_trajectories")},
         "rollout_lengths": {"mean": float(np.mean([r.length for r in rollouts])),
-                            "min": int(min(r.length for r in rollouts))},
+                            "min": int(min(r.length for r in rollouts)),
+                            # rollouts that ran past the env's termination (offset)
+                            "ended": sum(r.ended is not None for r in rollouts)},
         "onnx_parity_max_abs_diff": parity,
         "reward_offset": float(learned.reward.offset),
         "demo_returns": demo_returns,
@@ -391,16 +399,35 @@ def _validation_rollouts(n: int, per_level: int) -> np.ndarray:
     return mask
 
 
-def _nonnegative_offset(reward: RewardEnsemble, bank: SnippetBank, output: str) -> float:
-    """The constant that makes the reward >= 0: 1 for tanh, else minus the smallest
-    reward over the rollouts' observations (so >= 0 wherever the rollouts went)."""
+def _offset(
+    reward: RewardEnsemble, bank: SnippetBank, output: str, rule: str, rollouts: list[Rollout]
+) -> float:
+    """The constant added to the trained reward (``FitConfig.offset``).
+
+    ``"absorbing"``: minus the mean reward of the next-observations after each
+    rollout's ``ended`` step. A terminating env shows PPO none of those states, so
+    ending an episode is then worth what the rollouts' post-termination states scored.
+    Without such states (no rollout ended) it falls back to ``"floor"``: 1 for tanh,
+    else minus the smallest reward over the rollouts' observations (>= 0 wherever the
+    rollouts went).
+    """
+    steps = np.arange(bank.obs.shape[1])[None, :]
+    if rule == "absorbing":
+        ended = np.array([bank.obs.shape[1] if r.ended is None else r.ended for r in rollouts])
+        after = (steps >= ended[:, None]) & (steps < bank.lengths[:, None])
+        if after.any():
+            return float(-_raw_reward(reward, bank, after).mean())
     if output == "tanh":
         return 1.0
-    real = np.arange(bank.obs.shape[1])[None, :] < bank.lengths[:, None]  # no padding
+    return float(-_raw_reward(reward, bank, steps < bank.lengths[:, None]).min())  # no padding
+
+
+def _raw_reward(reward: RewardEnsemble, bank: SnippetBank, mask: np.ndarray) -> np.ndarray:
+    """The reward without its offset on the bank's steps where ``mask`` is set."""
     with torch.no_grad():
-        obs = torch.as_tensor(bank.obs[real])
-        act = None if bank.acts is None else torch.as_tensor(bank.acts[real])
-        return float(-(reward(obs, act) - reward.offset).min())
+        obs = torch.as_tensor(bank.obs[mask])
+        act = None if bank.acts is None else torch.as_tensor(bank.acts[mask])
+        return (reward(obs, act) - reward.offset).double().numpy()
 
 
 def _fidelity(

@@ -4,10 +4,11 @@ Rollouts of one batch step together: the policy runs once per step on the whole
 batch, so a 100-rollout batch costs little more in torch than a single one.
 
 Fixed horizon (improved preset): envs with a ``terminate_when_unhealthy`` option are
-made with it off; an env that still ends early is padded to the horizon with its
-last observation (an absorbing state). Variable horizon (baseline): a rollout ends
-when its episode does. The true reward is recorded for reports only; nothing in
-reward learning reads it.
+made with it off, and each rollout records the step at which the standard env would
+have ended (``Rollout.ended``, read from the env's ``is_healthy``); an env that still
+ends early is padded to the horizon with its last observation (an absorbing state).
+Variable horizon (baseline): a rollout ends when its episode does. The true reward is
+recorded for reports only; nothing in reward learning reads it.
 """
 
 from __future__ import annotations
@@ -23,7 +24,10 @@ from gymnasium import spaces
 
 from gym_drex.training.noise import ActionNoise
 
-__all__ = ["Rollout", "collect_rollouts", "make_rollout_env", "flatten_obs", "env_spec"]
+__all__ = [
+    "Rollout", "collect_rollouts", "make_rollout_env", "flatten_obs", "env_spec",
+    "watches_termination",
+]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -37,6 +41,11 @@ class Rollout:
         true_rews: ``(H,)`` the env's reward, for reports only (0 on padding).
         level: the noise level.
         length: real steps before any absorbing padding (``H`` when none).
+        ended: in a fixed-horizon rollout of an env made with
+            ``terminate_when_unhealthy=False``, the number of steps after which the
+            standard env would have terminated (its first unhealthy step); None when
+            it stayed healthy or the env has no such option. The states after it are
+            the ones a terminating env never shows (see ``FitConfig.offset``).
     """
 
     obs: np.ndarray
@@ -44,6 +53,7 @@ class Rollout:
     true_rews: np.ndarray
     level: float
     length: int
+    ended: int | None = None
 
     @property
     def true_return(self) -> float:
@@ -95,9 +105,23 @@ def make_rollout_env(
         50
     """
     kwargs = dict(env_kwargs or {})
-    if fixed_horizon and _accepts(env_id, "terminate_when_unhealthy"):
+    if watches_termination(env_id, fixed_horizon):
         kwargs.setdefault("terminate_when_unhealthy", False)
     return gym.make(env_id, max_episode_steps=horizon, **kwargs)
+
+
+def watches_termination(env_id: str, fixed_horizon: bool) -> bool:
+    """Whether fixed-horizon rollouts of ``env_id`` run past its termination condition
+    and record where it would have ended (``Rollout.ended``): the env has a
+    ``terminate_when_unhealthy`` option, which they switch off.
+
+    Example:
+        >>> watches_termination("Hopper-v5", True), watches_termination("Hopper-v5", False)
+        (True, False)
+        >>> watches_termination("HalfCheetah-v5", True)
+        False
+    """
+    return fixed_horizon and _accepts(env_id, "terminate_when_unhealthy")
 
 
 def flatten_obs(space: spaces.Space, obs) -> np.ndarray:
@@ -140,8 +164,8 @@ def collect_rollouts(
         >>> act = lambda o: np.zeros((len(o), 1), np.float32)
         >>> rs = collect_rollouts("Pendulum-v1", act, [0.0, 0.5], noise="gaussian",
         ...                       horizon=20, fixed_horizon=True, seed=0)
-        >>> [r.obs.shape for r in rs], [r.length for r in rs]
-        ([(21, 3), (21, 3)], [20, 20])
+        >>> [r.obs.shape for r in rs], [r.length for r in rs], rs[0].ended
+        ([(21, 3), (21, 3)], [20, 20], None)
     """
     n_total = len(levels)
     batch = n_total if n_envs <= 0 else min(n_envs, n_total)
@@ -152,13 +176,15 @@ def collect_rollouts(
         for _ in range(batch)
     ]
     obs_space, act_space = envs[0].observation_space, envs[0].action_space
+    # Where the termination condition was switched off, watch it instead.
+    watch = watches_termination(env_id, fixed_horizon)
     out: list[Rollout] = []
     try:
         for start in range(0, n_total, batch):
             idx = list(range(start, min(start + batch, n_total)))
             out.extend(
                 _run_batch(envs[: len(idx)], act, [levels[k] for k in idx], idx, noise,
-                           horizon, fixed_horizon, seed, obs_space, act_space)
+                           horizon, fixed_horizon, seed, obs_space, act_space, watch)
             )  # fmt: skip
             if progress is not None:
                 progress(len(out))
@@ -168,7 +194,9 @@ def collect_rollouts(
     return out
 
 
-def _run_batch(envs, act, levels, idx, noise, horizon, fixed_horizon, seed, obs_space, act_space):
+def _run_batch(
+    envs, act, levels, idx, noise, horizon, fixed_horizon, seed, obs_space, act_space, watch
+):
     n = len(envs)
     # One generator per rollout, so a rollout's noise is the same whatever the batching.
     rngs = [np.random.default_rng([seed, k]) for k in idx]
@@ -179,6 +207,7 @@ def _run_batch(envs, act, levels, idx, noise, horizon, fixed_horizon, seed, obs_
     rews = np.zeros((n, horizon), np.float64)
     length = np.full(n, horizon)
     alive = np.ones(n, bool)
+    ended: list[int | None] = [None] * n
     for i, (env, k) in enumerate(zip(envs, idx, strict=False)):
         o, _ = env.reset(seed=seed + k)
         obs[i, 0] = flatten_obs(obs_space, o)
@@ -193,6 +222,8 @@ def _run_batch(envs, act, levels, idx, noise, horizon, fixed_horizon, seed, obs_
             obs[i, t + 1] = flatten_obs(obs_space, o)
             acts[i, t] = a
             rews[i, t] = r
+            if watch and ended[i] is None and not getattr(envs[i].unwrapped, "is_healthy", True):
+                ended[i] = t + 1
             if term or trunc:
                 alive[i] = False
                 length[i] = t + 1
@@ -204,5 +235,5 @@ def _run_batch(envs, act, levels, idx, noise, horizon, fixed_horizon, seed, obs_
             o, a, r = obs[i], acts[i], rews[i]
         else:
             o, a, r = obs[i, : T + 1], acts[i, :T], rews[i, :T]
-        rollouts.append(Rollout(o.copy(), a.copy(), r.copy(), float(levels[i]), T))
+        rollouts.append(Rollout(o.copy(), a.copy(), r.copy(), float(levels[i]), T, ended[i]))
     return rollouts
