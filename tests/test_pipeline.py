@@ -261,3 +261,42 @@ def test_absorbing_offset_zeroes_the_states_after_termination(monkeypatch):
     assert floor.report["reward_offset"] == 1.0
     np.testing.assert_allclose(floor.predict(after) - 1.0, res.predict(after)
                                - res.report["reward_offset"], atol=1e-6)  # fmt: skip
+
+
+def _offset_case(after_value: float):
+    """Two rollouts of R(s') = s'[0]: before each one's termination at step 2 the
+    states score 0.5 (level 0) and 0.2 (level 0.9); after it, ``after_value``."""
+    import torch
+
+    from gym_drex.training.preferences import SnippetBank
+    from gym_drex.training.reward_net import RewardEnsemble, RewardNet
+    from gym_drex.training.rollouts import Rollout
+
+    net = RewardNet(1, hidden=(), output="linear")
+    with torch.no_grad():
+        net.net[0].weight.fill_(1.0), net.net[0].bias.fill_(0.0)
+    rollouts = []
+    for level, before in ((0.0, 0.5), (0.9, 0.2)):
+        obs = np.array([[0.0], [before], [before], [after_value], [after_value]], np.float32)
+        rollouts.append(Rollout(obs, np.zeros((4, 1)), np.zeros(4), level, 4, ended=2))
+    return RewardEnsemble([net]), SnippetBank(rollouts), rollouts
+
+
+def test_absorbing_offset_is_minus_the_mean_after_termination():
+    reward, bank, rollouts = _offset_case(after_value=0.1)
+    info = pipeline._offset(reward, bank, "linear", "absorbing", rollouts)
+    assert info["rule"] == "absorbing" and info["value"] == pytest.approx(-0.1)
+    # the noisier rollout scores 0.2 - 0.1 a step before its termination: ending costs
+    assert info["noisier_half_before_termination"] == pytest.approx(0.1)
+
+
+def test_absorbing_offset_falls_back_where_ending_an_episode_would_pay():
+    """If the noisier rollouts score below their post-termination states, a poor policy
+    gains by ending episodes (PPO on Walker2d fell at once): the floor rule instead."""
+    reward, bank, rollouts = _offset_case(after_value=0.3)
+    with pytest.warns(UserWarning, match="ending an episode would pay: using offset='floor'"):
+        info = pipeline._offset(reward, bank, "linear", "absorbing", rollouts)
+    assert info["rule"] == "floor" and info["value"] == pytest.approx(-0.2)  # minus the min
+    assert info["noisier_half_before_termination"] == pytest.approx(-0.1)
+    with pytest.warns(UserWarning, match="using offset='floor'"):
+        assert pipeline._offset(reward, bank, "tanh", "absorbing", rollouts)["value"] == 1.0

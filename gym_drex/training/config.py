@@ -137,8 +137,10 @@ class FitConfig:
         "net minus its smallest value on the rollouts). absorbing "
         "(improved): where the fixed-horizon rollouts ran past the env's termination "
         "(terminate_when_unhealthy=False), the states after it score 0 on average, so "
-        "ending an episode is worth what the rollouts' fallen states were; elsewhere "
-        "floor. Preferences cannot see the constant; a terminating env's PPO can (README).",
+        "ending an episode is worth what the rollouts' fallen states were; floor where no "
+        "rollout passed one, or where the noisier half of the rollouts would then score "
+        "below 0 before terminating (ending would pay; warned). Preferences cannot see "
+        "the constant; a terminating env's PPO can (README).",
     )
     use_action: bool = _f(False, "Reward depends on the action too: R(s', a) instead of R(s').")
     reward_lr: float = _f(1e-2, "Adam learning rate of the reward net (baseline: 1e-4).")
@@ -215,7 +217,8 @@ class FitConfig:
         running backwards; the noise is Ornstein-Uhlenbeck, because PPO on the
         epsilon-greedy reward held a fixed pose instead of running; and where the
         rollouts run past a termination, ``c`` makes the states after it score 0
-        (``offset="absorbing"``), because with ``c = 1`` PPO on Hopper stood still.
+        (``offset="absorbing"``, unless that would make ending an episode pay), because
+        with ``c = 1`` PPO on Hopper stood still.
 
         Example:
             >>> FitConfig.improved().ensemble_size

@@ -274,10 +274,10 @@ def fit(
             rng=np.random.default_rng([config.seed, 3]),
             progress=lambda e, row: bar.update(1, val_acc=f"{row['val_accuracy']:.3f}"),
         )  # fmt: skip
+        offset_info: dict[str, Any] = {"rule": "none"}
         if config.nonnegative:
-            learned.reward.offset.fill_(
-                _offset(learned.reward, bank, config.output, config.offset, rollouts)
-            )
+            offset_info = _offset(learned.reward, bank, config.output, config.offset, rollouts)
+            learned.reward.offset.fill_(offset_info["value"])
         times["reward"] = time.perf_counter() - t
 
         # 5. Export to ONNX, checked against torch.
@@ -331,6 +331,7 @@ def fit(
                             "ended": sum(r.ended is not None for r in rollouts)},
         "onnx_parity_max_abs_diff": parity,
         "reward_offset": float(learned.reward.offset),
+        "offset": offset_info,
         "demo_returns": demo_returns,
         "config": config.to_dict(),
     }  # fmt: skip
@@ -344,6 +345,7 @@ def fit(
         "uses_action": uses_action,
         "reward_convention": "next_obs",
         "reward_offset": float(learned.reward.offset),
+        "reward_offset_rule": offset_info["rule"],
         "fit_config": config.to_dict(),
         "seed": config.seed,
         "metrics": {
@@ -401,25 +403,42 @@ def _validation_rollouts(n: int, per_level: int) -> np.ndarray:
 
 def _offset(
     reward: RewardEnsemble, bank: SnippetBank, output: str, rule: str, rollouts: list[Rollout]
-) -> float:
-    """The constant added to the trained reward (``FitConfig.offset``).
+) -> dict[str, Any]:
+    """The constant added to the trained reward (``FitConfig.offset``), as ``value``,
+    with the rule that set it and the figures it was checked on.
 
     ``"absorbing"``: minus the mean reward of the next-observations after each
     rollout's ``ended`` step. A terminating env shows PPO none of those states, so
     ending an episode is then worth what the rollouts' post-termination states scored.
-    Without such states (no rollout ended) it falls back to ``"floor"``: 1 for tanh,
-    else minus the smallest reward over the rollouts' observations (>= 0 wherever the
-    rollouts went).
+    It is kept only if the noisier half of the rollouts (noise level at or above the
+    median) scores above 0 on average before their termination: PPO starts as a poor
+    policy, and if ending an episode pays for one, it learns to end episodes (on
+    Walker2d it fell at once; README). Otherwise, or without post-termination states,
+    the rule is ``"floor"``: 1 for tanh, else minus the smallest reward over the
+    rollouts' observations (>= 0 wherever the rollouts went).
     """
     steps = np.arange(bank.obs.shape[1])[None, :]
+    real = steps < bank.lengths[:, None]  # no padding
+    info: dict[str, Any] = {}
     if rule == "absorbing":
         ended = np.array([bank.obs.shape[1] if r.ended is None else r.ended for r in rollouts])
-        after = (steps >= ended[:, None]) & (steps < bank.lengths[:, None])
+        after = (steps >= ended[:, None]) & real
         if after.any():
-            return float(-_raw_reward(reward, bank, after).mean())
+            value = -float(_raw_reward(reward, bank, after).mean())
+            noisier = (bank.levels >= np.median(bank.levels))[:, None]
+            before = float(_raw_reward(reward, bank, real & ~after & noisier).mean()) + value
+            info = {"noisier_half_before_termination": before}
+            if before > 0:
+                return {"rule": "absorbing", "value": value, **info}
+            warnings.warn(
+                f"`offset` 'absorbing' would score the noisier half of the rollouts "
+                f"{before:.3f} a step before their termination, so ending an episode "
+                f"would pay: using offset='floor'",
+                stacklevel=3,
+            )
     if output == "tanh":
-        return 1.0
-    return float(-_raw_reward(reward, bank, steps < bank.lengths[:, None]).min())  # no padding
+        return {"rule": "floor", "value": 1.0, **info}
+    return {"rule": "floor", "value": -float(_raw_reward(reward, bank, real).min()), **info}
 
 
 def _raw_reward(reward: RewardEnsemble, bank: SnippetBank, mask: np.ndarray) -> np.ndarray:
