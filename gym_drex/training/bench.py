@@ -387,9 +387,9 @@ def knobs_match(recorded: dict[str, Any], config: dict[str, Any]) -> bool:
         >>> knobs_match({"seed": 0}, {"seed": 0, "offset": "absorbing"})
         False
     """
-    from gym_drex.training.config import LEGACY_KNOBS
+    from gym_drex.training.config import with_legacy_knobs
 
-    recorded = {**LEGACY_KNOBS, **recorded}
+    recorded = with_legacy_knobs(recorded)
     return all(recorded[k] == v for k, v in config.items() if k in recorded)
 
 

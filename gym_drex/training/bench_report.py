@@ -471,10 +471,10 @@ def _superseded(rows: list[dict[str, Any]], configs: dict, lines: list[str]) -> 
     lines += ["## 6. Superseded results (fitted with earlier preset defaults)", "",
               "Not in the tables above; their cells run again with the current knobs.", "",
               "| cell | true return | knobs that differ now (then -> now) |", "|---|---:|---|"]
-    from gym_drex.training.config import LEGACY_KNOBS
+    from gym_drex.training.config import with_legacy_knobs
 
     for r in sorted(rows, key=lambda r: (r["cell"], str(r.get("finished", "")))):
-        then = {**LEGACY_KNOBS, **((r.get("fit") or {}).get("config") or {})}
+        then = with_legacy_knobs((r.get("fit") or {}).get("config") or {})
         now = configs.get((r["cell"], int(r["timesteps"]))) or {}
         diff = ", ".join(f"{k} {then[k]} -> {now[k]}" for k in sorted(now)
                          if k in then and then[k] != now[k])  # fmt: skip

@@ -13,7 +13,7 @@ from typing import Any, Literal
 
 __all__ = [
     "FitConfig", "NOISE_TYPES", "PRESETS", "DEFAULT_NOISE", "OFFSET_RULES", "LEGACY_KNOBS",
-    "noise_for_actions", "offset_for_env",
+    "noise_for_actions", "offset_for_env", "with_legacy_knobs",
 ]  # fmt: skip
 
 NOISE_TYPES = ("epsilon", "gaussian", "ou")
@@ -38,6 +38,17 @@ OFFSET_RULES = ("floor", "absorbing")
 #: Knobs added after results were recorded, with the value that reproduces what ran
 #: before they existed: a recorded config without the knob is compared as if it had it.
 LEGACY_KNOBS: dict[str, Any] = {"offset": "floor"}
+
+
+def with_legacy_knobs(recorded: dict[str, Any]) -> dict[str, Any]:
+    """A recorded FitConfig dict with the :data:`LEGACY_KNOBS` it lacks filled in at
+    their old values, so it describes what ran.
+
+    Example:
+        >>> with_legacy_knobs({"seed": 0})
+        {'offset': 'floor', 'seed': 0}
+    """
+    return {**LEGACY_KNOBS, **recorded}
 
 
 def offset_for_env(offset: str, watches_termination: bool) -> str:
@@ -292,7 +303,7 @@ class FitConfig:
         unknown = sorted(set(d) - set(names))
         if unknown:
             raise ValueError(f"unknown FitConfig field(s) {unknown}; known: {sorted(names)}")
-        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in {**LEGACY_KNOBS, **d}.items()}
+        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in with_legacy_knobs(d).items()}
         return cls(**kw)
 
     @property
