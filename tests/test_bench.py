@@ -36,6 +36,10 @@ def test_committed_grids_load():
     # Table 3 adds the other noise types; its ou cells are Table 2's.
     assert len(t3.cells()) == 12 and {c.noise for c in t3.cells()} == {"gaussian", "epsilon"}
     assert not {c.key for c in t2.cells()} & {c.key for c in t3.cells()}
+    # Table 2's Hopper rows with SB3's default PPO: same cells, other PPO settings.
+    sb3 = load_grid(GRIDS / "table2_sb3.toml")
+    assert sb3.ppo == "sb3" and t2.ppo == t3.ppo == "zoo"
+    assert {c.key for c in sb3.cells()} == {c.key for c in t2.cells() if c.env_id == "Hopper-v5"}
 
 
 def _grid_file(tmp_path, body: str):
@@ -69,6 +73,7 @@ timesteps = 128
         (BASE + "[fit]\nhorizon = 60\nbogus_knob = 1\n", r"\[fit\] in g.toml.*bogus_knob"),
         (BASE + "[fit]\nnoise_levels = 1\n", "`noise_levels` should be at least 2"),
         (BASE + "[fit]\nseed = 3\n", "`seed` cannot be set in \\[fit\\]"),
+        ('ppo = "td3"\n' + BASE, r"`ppo` in g.toml should be one of \('zoo', 'sb3'\)"),
         (BASE.replace(DEMOS.as_posix(), "nowhere.npz"), "demos for Pendulum-v1 .* do not exist"),
         (BASE.split("[demos]")[0], "`demos` in the grid file has no entry for 'Pendulum-v1'"),
         ("envs = [", "not valid TOML"),
@@ -77,6 +82,19 @@ timesteps = 128
 def test_load_grid_errors(tmp_path, body, match):
     with pytest.raises(ValueError, match=match):
         load_grid(_grid_file(tmp_path, body))
+
+
+def test_grid_ppo_settings(tmp_path):
+    """``ppo = "sb3"`` is part of a cell's fingerprint; the default (the zoo's settings,
+    which every grid used before the key existed) leaves the fingerprint as it was."""
+    zoo = load_grid(_grid_file(tmp_path, BASE))
+    same = load_grid(_grid_file(tmp_path, 'ppo = "zoo"\n' + BASE))
+    sb3 = load_grid(_grid_file(tmp_path, 'ppo = "sb3"\n' + BASE))
+    assert (zoo.ppo, sb3.ppo) == ("zoo", "sb3")
+    for cell in zoo.cells():
+        assert zoo.fingerprint(cell) == same.fingerprint(cell) != sb3.fingerprint(cell)
+    old = type(zoo)(**{k: v for k, v in zoo.__dict__.items() if k != "ppo"})
+    assert old.fingerprint(zoo.cells()[0]) == zoo.fingerprint(zoo.cells()[0])
 
 
 def test_load_grid_oracle_only_needs_no_demos(tmp_path):
@@ -152,6 +170,31 @@ def test_a_changed_budget_is_not_done(tiny_run):
     grid, results, _, _, _ = tiny_run
     assert done_cells(results, timesteps=grid.timesteps) == {c.key for c in grid.cells()}
     assert done_cells(results, timesteps=2 * grid.timesteps) == set()
+
+
+def test_other_ppo_settings_are_not_done(tiny_run, tmp_path):
+    """A grid with ``ppo = "sb3"`` does not take the zoo's lines as done, and a line
+    that records no settings (written before the key existed) was run with the zoo's."""
+    grid, results, _, _, _ = tiny_run
+    rows = [json.loads(s) for s in results.read_text().splitlines()]
+    assert {r["ppo"] for r in rows} == {"zoo"}
+    assert done_cells(results, ppo="zoo") == {c.key for c in grid.cells()}
+    assert done_cells(results, ppo="sb3") == set()
+    legacy = tmp_path / "legacy.jsonl"
+    legacy.write_text("".join(json.dumps({k: v for k, v in r.items() if k != "ppo"}) + "\n"
+                              for r in rows))  # fmt: skip
+    assert done_cells(legacy, ppo="zoo") == {c.key for c in grid.cells()}
+    assert done_cells(legacy, ppo="sb3") == set()
+
+
+def test_a_sb3_grid_trains_with_sb3_settings(tmp_path):
+    body = ('name = "s"\nenvs = ["Pendulum-v1"]\nvariants = ["oracle"]\nppo = "sb3"\n'
+            "seeds = [0]\ntimesteps = 64\neval_episodes = 1\n")  # fmt: skip
+    grid, results = load_grid(_grid_file(tmp_path, body)), tmp_path / "r.jsonl"
+    (line,) = run_grid(grid, results, workers=1, workdir=tmp_path / "runs")
+    assert line["ppo"] == "sb3"
+    assert line["train"]["ppo"]["source"].startswith("stable-baselines3 defaults")
+    assert done_cells(results, ppo="sb3") == {line["cell"]} and not done_cells(results, ppo="zoo")
 
 
 def test_torn_last_line_is_rerun(tiny_run, tmp_path):
@@ -391,6 +434,11 @@ def test_report_errors(tmp_path):
         write_report([tmp_path / "nope.jsonl"])
     with pytest.raises(ValueError, match="at least one results file"):
         write_report([])
+    zoo = _row("Hopper-v5", "oracle", None, 0, 1000.0)
+    sb3 = {**_row("Hopper-v5", "oracle", None, 0, 3000.0, grid="s"), "ppo": "sb3"}
+    mixed = _write(tmp_path / "m.jsonl", [zoo, sb3])
+    with pytest.raises(ValueError, match=r"mix PPO settings \(sb3, zoo\)"):
+        write_report([mixed], grids=[])
 
 
 def test_cli_report(tmp_path, capsys):

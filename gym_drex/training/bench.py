@@ -35,6 +35,9 @@ __all__ = [
 VARIANTS = ("improved", "drex", "oracle")
 #: Grid noise entry meaning "each variant's own default noise type".
 PRESET_NOISE = "preset"
+#: A grid's ``ppo`` key: the RL Zoo's tuned settings for the env (the default, Table 2's
+#: protocol) or SB3's defaults plus VecNormalize (see :func:`~gym_drex.training.rl.ppo_hyperparams`).
+PPO_SETTINGS = ("zoo", "sb3")
 
 
 @functools.cache
@@ -110,6 +113,7 @@ class Grid:
     eval_episodes: int = 10
     fit: dict[str, Any] = field(default_factory=dict)
     root: str = "."
+    ppo: str = "zoo"
 
     def cells(self) -> list[Cell]:
         """Cells in run order: seed-major, so a stopped grid has every variant's
@@ -158,7 +162,8 @@ class Grid:
 
     def fingerprint(self, cell: Cell) -> str:
         """A short hash of what a cell's result depends on besides its key and budget:
-        the ``[fit]`` table, the evaluation episodes and the demos file's contents.
+        the ``[fit]`` table, the evaluation episodes, the PPO settings (when not the
+        zoo's) and the demos file's contents.
 
         Example:
             >>> g = Grid(name="t", envs=["Pendulum-v1"], variants=["oracle"], noise=[],
@@ -169,6 +174,8 @@ class Grid:
         import hashlib
 
         parts: dict[str, Any] = {"fit": self.fit, "eval_episodes": self.eval_episodes}
+        if self.ppo != "zoo":  # added later: zoo lines keep the fingerprints they were run with
+            parts["ppo"] = self.ppo
         if cell.variant != "oracle":
             from gym_drex.store import sha256_file
 
@@ -237,7 +244,7 @@ def load_grid(path: str | os.PathLike) -> Grid:
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{path.name} is not valid TOML: {e}") from e
     known = {"name", "envs", "variants", "noise", "seeds", "timesteps", "demos",
-             "eval_episodes", "fit"}  # fmt: skip
+             "eval_episodes", "fit", "ppo"}  # fmt: skip
     unknown = sorted(set(data) - known)
     if unknown:
         raise ValueError(f"unknown key(s) {unknown} in {path.name}; known: {sorted(known)}")
@@ -272,6 +279,10 @@ def load_grid(path: str | os.PathLike) -> Grid:
     for key in ("demos", "fit"):
         if not isinstance(data.get(key, {}), dict):
             raise ValueError(f"`{key}` in {path.name} should be a table ([{key}])")
+    ppo = data.get("ppo", "zoo")
+    if ppo not in PPO_SETTINGS:
+        raise ValueError(f"`ppo` in {path.name} should be one of {PPO_SETTINGS}. "
+                         f"Received {ppo!r}")  # fmt: skip
     grid = Grid(
         name=str(data.get("name", path.stem)),
         envs=envs,
@@ -283,6 +294,7 @@ def load_grid(path: str | os.PathLike) -> Grid:
         eval_episodes=positive_int("eval_episodes", 10),
         fit=dict(data.get("fit", {})),
         root=str(path.parent.resolve()),
+        ppo=ppo,
     )
     fitted = [v for v in variants if v != "oracle"]
     if fitted:
@@ -311,6 +323,7 @@ def done_cells(
     results: str | os.PathLike,
     *,
     timesteps: int | None = None,
+    ppo: str | None = None,
     fingerprints: dict[str, str] | None = None,
     configs: dict[str, dict[str, Any] | None] | None = None,
 ) -> set[str]:
@@ -318,6 +331,8 @@ def done_cells(
 
     With ``timesteps``, only lines run with that PPO budget count, so a grid whose
     budget was changed reruns its cells instead of taking the old ones as done. With
+    ``ppo``, only lines trained with those PPO settings count (a line that does not
+    record them was run with the zoo's, the only settings grids had then). With
     ``fingerprints`` (cell key -> :meth:`Grid.fingerprint`), a line whose recorded
     fingerprint differs (the grid's ``[fit]`` table, evaluation or demos file changed)
     does not count either; lines written before fingerprints existed still do. With
@@ -333,6 +348,8 @@ def done_cells(
         ...                  + "\\n" + '{"cell": "E/orac')
         >>> done_cells(p), done_cells(p, timesteps=1000)
         ({'E/oracle/-/seed0'}, set())
+        >>> done_cells(p, ppo="zoo"), done_cells(p, ppo="sb3")
+        ({'E/oracle/-/seed0'}, set())
         >>> done_cells("/nonexistent.jsonl")
         set()
     """
@@ -344,6 +361,8 @@ def done_cells(
         try:
             row = json.loads(line)
             if timesteps is not None and row.get("timesteps") != timesteps:
+                continue
+            if ppo is not None and row.get("ppo", "zoo") != ppo:
                 continue
             fp = row.get("fingerprint")
             if fingerprints is not None and fp is not None and fp != fingerprints.get(row["cell"]):
@@ -422,7 +441,7 @@ def run_cell(cell: Cell, grid: Grid, workdir: str) -> dict[str, Any]:
                     "config": r["config"]}  # fmt: skip
         target = Target(cell.env_id, str(out), cell.env_id, {})
     record = train_policy(target, timesteps=grid.timesteps, seed=cell.seed,
-                          eval_episodes=grid.eval_episodes)  # fmt: skip
+                          eval_episodes=grid.eval_episodes, ppo=grid.ppo)  # fmt: skip
     return {
         "cell": cell.key,
         "grid": grid.name,
@@ -431,6 +450,7 @@ def run_cell(cell: Cell, grid: Grid, workdir: str) -> dict[str, Any]:
         "noise": cell.noise,
         "seed": cell.seed,
         "timesteps": grid.timesteps,
+        "ppo": grid.ppo,
         "fingerprint": grid.fingerprint(cell),
         "fit": fit_info,
         "train": record,
@@ -491,7 +511,8 @@ def run_grid(
     results = Path(results)
     prints = {c.key: grid.fingerprint(c) for c in grid.cells()}
     configs = {c.key: grid.fit_config(c) for c in grid.cells()}
-    done = done_cells(results, timesteps=grid.timesteps, fingerprints=prints, configs=configs)
+    done = done_cells(results, timesteps=grid.timesteps, ppo=grid.ppo, fingerprints=prints,
+                      configs=configs)  # fmt: skip
     todo = [c for c in grid.cells() if c.key not in done]
     log = log or (lambda msg: None)
     log(f"{len(todo)} of {len(grid.cells())} cells to run")

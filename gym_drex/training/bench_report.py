@@ -540,7 +540,7 @@ def write_report(
     """Render results files into a markdown report and a PNG; returns the report's path.
 
     ``paths`` are results JSONL files (a missing file is an error; a torn last line is
-    skipped). The report is ``REPORT-<grid>.md`` when every line comes from one grid,
+    skipped), all run with the same PPO settings (a grid's ``ppo`` key). The report is ``REPORT-<grid>.md`` when every line comes from one grid,
     else ``report.md``, written with its plot ``<report>-returns.png`` into ``out_dir``
     (default: the first results file's folder). The planned cells come from ``grids``
     (:class:`~gym_drex.training.bench.Grid` objects or grid files) or, by default, from
@@ -572,6 +572,10 @@ def write_report(
         if not p.is_file():
             raise FileNotFoundError(f"results file not found: {p}")
     rows = _read_rows(paths)
+    settings = sorted({str(r.get("ppo", "zoo")) for r in rows})
+    if len(settings) > 1:  # the tables key cells by env/variant/noise/seed/budget only
+        raise ValueError(f"the results mix PPO settings ({', '.join(settings)}); "
+                         "report each grid's results file on its own")  # fmt: skip
     names = sorted({str(r.get("grid", "")) for r in rows if r.get("grid")})
     grid_notes: list[str] = []
     if grids is None:
