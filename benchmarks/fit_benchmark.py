@@ -142,8 +142,9 @@ def report() -> str:
     old = len(every) - len(live)
     if old:
         lines += ["", f"{old} earlier fits in results/fit.jsonl were made with earlier "
-                  "defaults of the improved preset (the 2x256 MLP reward, then the linear one "
-                  "with weight decay 1e-4) and are not in the table."]  # fmt: skip
+                  "defaults of the improved preset (the 2x256 MLP reward, the linear one with "
+                  "weight decay 1e-4, then weight decay 0.1 with epsilon-greedy noise) and "
+                  "are not in the table."]  # fmt: skip
     lines.append(END)
     return "\n".join(lines)
 

@@ -544,3 +544,8 @@ def test_offset_rule_added_later_reruns_only_the_cells_it_changes(tmp_path):
     assert done_cells(results, configs=configs) == {cheetah.key}
     text = write_report(results, tmp_path / "rep", grids=[grid]).read_text()
     assert "offset floor -> absorbing" in text.split("## 6. Superseded")[1]
+    # Without a planned grid for these cells, each line is compared with its preset's
+    # defaults today: the same verdict.
+    text = write_report(results, tmp_path / "rep", grids=[]).read_text()
+    superseded = text.split("## 6. Superseded")[1]
+    assert "Hopper-v5/improved/ou/seed0" in superseded and "HalfCheetah" not in superseded

@@ -483,6 +483,20 @@ def _superseded(rows: list[dict[str, Any]], configs: dict, lines: list[str]) -> 
 
 
 # --------------------------------------------------------------------------- plot
+def _preset_config(row: dict[str, Any]) -> dict[str, Any] | None:
+    """The fit config the row's cell gets from its preset today (no ``[fit]`` table), or
+    None where that cannot be worked out (an unknown variant, noise or env)."""
+    from gym_drex.training.bench import Cell, Grid
+
+    try:
+        cell = Cell(str(row["env_id"]), str(row["variant"]), row.get("noise"), int(row["seed"]))
+        grid = Grid(name="", envs=[cell.env_id], variants=[cell.variant], noise=[],
+                    seeds=[cell.seed], timesteps=1, demos={})  # fmt: skip
+        return grid.fit_config(cell)
+    except Exception:  # noqa: BLE001 - any failure just means "not compared"
+        return None
+
+
 def _plot(d: _Data, path: Path) -> None:
     import matplotlib
 
@@ -599,6 +613,10 @@ def write_report(
     from gym_drex.training.bench import config_matches
 
     configs = {(c.key, g.timesteps): g.fit_config(c) for g in found for c in g.cells()}
+    for r in rows:  # a fitted cell no planned grid has: compare with its preset's defaults
+        key = (r["cell"], int(r["timesteps"]))
+        if key not in configs and r.get("fit"):
+            configs[key] = _preset_config(r)
     def live(r: dict[str, Any]) -> bool:
         return config_matches(r, configs.get((r["cell"], int(r["timesteps"]))))
 
