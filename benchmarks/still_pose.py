@@ -1,0 +1,70 @@
+"""What a reward model pays for doing nothing: the env's reset pose held still, and a
+zero-action rollout, against the demonstrations' own states, per step.
+
+A reward that scores standing still almost as high as the demonstrator's behaviour
+gives PPO an easy optimum in an env that terminates on a fall (Hopper): standing is
+safe, and hopping earns little more. No true reward is read.
+
+    python benchmarks/still_pose.py models/hopper
+    python benchmarks/still_pose.py --demos benchmarks/demos/hopper.npz \
+        runs/table2/models/Hopper-v5__improved__ou__seed*
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from gym_drex import RewardModel
+from gym_drex.demos import Demonstrations
+
+
+def still_scores(model_dir: str | Path, demos: str | Path | None = None, steps: int = 200,
+                 seed: int = 0) -> dict[str, float]:
+    """Per-step learned reward of the reset pose, of a zero-action rollout and of the
+    demos (``demos``, default the model folder's own ``demos.npz``), and the ratio
+    reset pose / demos.
+
+    Example:
+        >>> still_scores("models/hopper")["ratio"] < 0.5  # doctest: +SKIP
+        True
+    """
+    model_dir = Path(model_dir)
+    card = json.loads((model_dir / "card.json").read_text())
+    model = RewardModel.load(model_dir)
+    env = gym.make(card["env_id"], **card.get("env_kwargs", {}))
+    obs0, _ = env.reset(seed=seed)
+    still = float(model(np.asarray(obs0, np.float32)[None])[0])
+    seen = []
+    env.reset(seed=seed)
+    for _ in range(steps):
+        obs, _, terminated, truncated, _ = env.step(np.zeros(env.action_space.shape))
+        seen.append(obs)
+        if terminated or truncated:
+            break
+    env.close()
+    demo = Demonstrations.load(demos if demos is not None else model_dir / "demos.npz")
+    demo_step = float(model(np.asarray(demo.obs, np.float32)).mean())
+    return {"reset_pose": still, "zero_action": float(model(np.asarray(seen, np.float32)).mean()),
+            "zero_action_steps": len(seen), "demos": demo_step, "ratio": still / demo_step}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("models", nargs="+", help="reward model folders (with card.json)")
+    p.add_argument("--demos", help="demos file (default: each model folder's demos.npz)")
+    a = p.parse_args()
+    print("| model | reset pose held | zero actions (steps) | demos | reset pose / demos |")
+    print("|---|---:|---:|---:|---:|")
+    for m in a.models:
+        s = still_scores(m, a.demos)
+        print(f"| {m} | {s['reset_pose']:.3f} | {s['zero_action']:.3f} ({s['zero_action_steps']}) "
+              f"| {s['demos']:.3f} | {s['ratio']:.2f} |")
+
+
+if __name__ == "__main__":
+    main()
