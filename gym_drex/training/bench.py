@@ -223,6 +223,12 @@ class Grid:
 def load_grid(path: str | os.PathLike) -> Grid:
     """Read a grid TOML file (see ``benchmarks/grids/``).
 
+    Keys: ``name``, ``envs``, ``variants``, ``seeds`` and ``timesteps`` (required);
+    ``noise`` (default ``["preset"]``), ``eval_episodes`` (10), ``ppo`` (``"zoo"``: the
+    RL Zoo's settings for the env; ``"sb3"``: SB3's defaults plus VecNormalize), a
+    ``[demos]`` table (env id -> demos file, relative to the grid file) and a ``[fit]``
+    table of FitConfig knobs applied to every fitted cell.
+
     Example:
         >>> import tempfile, pathlib
         >>> p = pathlib.Path(tempfile.mkdtemp()) / "g.toml"
