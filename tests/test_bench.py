@@ -229,6 +229,53 @@ def test_a_failed_cell_does_not_stop_the_others(tmp_path):
     assert any(m.startswith("FAILED NoSuchEnv-v0/oracle/-/seed0: ") for m in logs)
 
 
+PARENT = """
+import concurrent.futures as cf, multiprocessing as mp, os, time
+from gym_drex.training import bench
+
+if __name__ == "__main__":
+    pool = cf.ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"),
+                                  initializer=bench._init_local_worker, initargs=(os.getpid(),))
+    print(pool.submit(os.getpid).result(), flush=True)
+    pool.submit(time.sleep, 600)
+    time.sleep(600)
+"""
+
+
+def _running(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state != "Z"  # a zombie has exited, and only waits for its new parent
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc (Linux)")
+def test_local_workers_exit_when_the_grid_process_is_killed(tmp_path):
+    """A killed grid must not leave its workers training cells nobody can record."""
+    import signal
+    import subprocess
+    import sys
+
+    script = tmp_path / "parent.py"
+    script.write_text(PARENT)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(REPO_ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}  # fmt: skip
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True,
+                              env=env)  # fmt: skip
+    try:
+        worker = int(parent.stdout.readline())
+        assert _running(worker)
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(timeout=30)
+        deadline = time.monotonic() + 30
+        while _running(worker) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not _running(worker), "the worker outlived its grid process"
+    finally:
+        parent.kill()
+
+
 def test_unknown_executor(tmp_path):
     with pytest.raises(ValueError, match="`executor` should be 'local' or 'ray'"):
         run_grid(load_grid(TINY), tmp_path / "r.jsonl", executor="dask")

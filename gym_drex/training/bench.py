@@ -488,6 +488,30 @@ def _init_worker() -> None:
     torch.set_num_threads(1)
 
 
+def _exit_with_parent(parent: int, every_s: float = 2.0) -> None:
+    """End this process soon after ``parent`` is gone.
+
+    A pool worker whose grid process was killed (SIGTERM, SIGKILL, a lost session)
+    would otherwise train its cell to the end: hours of CPU whose result nobody can
+    write, since only the parent appends to the results file. A daemon thread polls
+    the parent pid; ``os._exit`` skips cleanup, which is safe because a worker writes
+    nothing but its model folder, and a rerun refits that cell.
+    """
+    import threading
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(every_s)
+        os._exit(3)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+def _init_local_worker(parent: int) -> None:
+    _init_worker()
+    _exit_with_parent(parent)
+
+
 def _done_message(line: dict[str, Any]) -> str:
     return (f"done {line['cell']} in {line['wall_s']} s: "
             f"true return {line['train']['eval']['true_mean']:.1f}")  # fmt: skip
@@ -543,7 +567,8 @@ def run_grid(
 
         n = min(len(todo), workers or max(1, os.cpu_count() or 1))
         pool = cf.ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"),
-                                      initializer=_init_worker)  # fmt: skip
+                                      initializer=_init_local_worker,
+                                      initargs=(os.getpid(),))  # fmt: skip
         try:
             futures = {pool.submit(run_cell, c, grid, workdir): c for c in todo}
             for fut in cf.as_completed(futures):
