@@ -36,7 +36,8 @@ VARIANTS = ("improved", "drex", "oracle")
 #: Grid noise entry meaning "each variant's own default noise type".
 PRESET_NOISE = "preset"
 #: A grid's ``ppo`` key: the RL Zoo's tuned settings for the env (the default, Table 2's
-#: protocol) or SB3's defaults plus VecNormalize (see :func:`~gym_drex.training.rl.ppo_hyperparams`).
+#: protocol) or SB3's defaults plus VecNormalize
+#: (see :func:`~gym_drex.training.rl.ppo_hyperparams`).
 PPO_SETTINGS = ("zoo", "sb3")
 
 

@@ -482,7 +482,6 @@ def _superseded(rows: list[dict[str, Any]], configs: dict, lines: list[str]) -> 
     lines.append("")
 
 
-# --------------------------------------------------------------------------- plot
 def _preset_config(row: dict[str, Any]) -> dict[str, Any] | None:
     """The fit config the row's cell gets from its preset today (no ``[fit]`` table), or
     None where that cannot be worked out (an unknown variant, noise or env)."""
@@ -493,10 +492,11 @@ def _preset_config(row: dict[str, Any]) -> dict[str, Any] | None:
         grid = Grid(name="", envs=[cell.env_id], variants=[cell.variant], noise=[],
                     seeds=[cell.seed], timesteps=1, demos={})  # fmt: skip
         return grid.fit_config(cell)
-    except Exception:  # noqa: BLE001 - any failure just means "not compared"
+    except (KeyError, TypeError, ValueError):  # a row or preset it cannot read: not compared
         return None
 
 
+# --------------------------------------------------------------------------- plot
 def _plot(d: _Data, path: Path) -> None:
     import matplotlib
 
@@ -554,8 +554,9 @@ def write_report(
     """Render results files into a markdown report and a PNG; returns the report's path.
 
     ``paths`` are results JSONL files (a missing file is an error; a torn last line is
-    skipped), all run with the same PPO settings (a grid's ``ppo`` key). The report is ``REPORT-<grid>.md`` when every line comes from one grid,
-    else ``report.md``, written with its plot ``<report>-returns.png`` into ``out_dir``
+    skipped), all run with the same PPO settings (a grid's ``ppo`` key). The report is
+    ``REPORT-<grid>.md`` when every line comes from one grid, else ``report.md``,
+    written with its plot ``<report>-returns.png`` into ``out_dir``
     (default: the first results file's folder). The planned cells come from ``grids``
     (:class:`~gym_drex.training.bench.Grid` objects or grid files) or, by default, from
     the grid files named by the results, looked for beside them and in ``../grids/``.
