@@ -1,0 +1,130 @@
+"""The scripts in benchmarks/ run as RESULTS.md says, and still give its figures.
+
+These are the reproduction commands we publish, so they are run here the way a
+reader runs them (a subprocess from the repository root), each with a budget small
+enough for the suite. Where a figure is committed (the fidelity JSON, the still-pose
+ratio of the bundled Hopper reward), the script is checked to compute it again from
+the committed files. Scripts whose smallest run is a full fit or a PPO run of minutes
+(fit_benchmark.py, offset_stats.py, termination_check.py, fidelity ``collect``) are
+left to the benchmarks themselves.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from gym_drex.store import sha256_file
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+BENCH = REPO_ROOT / "benchmarks"
+RESULTS = BENCH / "results"
+
+
+def run_script(name: str, *args: str, timeout: float = 300) -> str:
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO_ROOT), env.get("PYTHONPATH")]))
+    proc = subprocess.run(
+        [sys.executable, str(BENCH / name), *args],
+        cwd=REPO_ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    assert proc.returncode == 0, f"{name} {' '.join(args)} failed:\n{proc.stderr[-3000:]}"
+    return proc.stdout
+
+
+def table_rows(text: str) -> list[list[str]]:
+    """Body rows of the markdown tables in ``text``, split into stripped cells."""
+    rows = []
+    for line in text.splitlines():
+        if line.startswith("|") and not line.startswith("|---") and "---:" not in line:
+            rows.append([c.strip() for c in line.strip().strip("|").split("|")])
+    return rows[1:] if rows else rows  # drop the header
+
+
+# (env id, the committed JSON's short name, the bundled model folder)
+FIDELITY = [
+    ("HalfCheetah-v5", "halfcheetah", "models/halfcheetah"),
+    ("Hopper-v5", "hopper", "models/hopper"),
+    ("Walker2d-v5", "walker2d", "models/walker2d"),
+    ("Ant-v5", "ant", "models/ant"),
+]
+
+
+@pytest.mark.parametrize("env_id,short,model", FIDELITY, ids=[f[1] for f in FIDELITY])
+def test_fidelity_score_recomputes_the_committed_correlation(env_id, short, model):
+    """`fidelity_beyond_demos.py score` on the saved oracle episodes gives the Pearson
+    and Spearman correlations committed in results/fidelity_<env>.json (the README's
+    "r on oracle PPO play" column) for the bundled model, when it is the same file."""
+    committed = json.loads((RESULTS / f"fidelity_{short}.json").read_text())
+    row = next((r for r in committed["rows"] if r["model"] == model), None)
+    assert row is not None, f"results/fidelity_{short}.json has no row for {model}"
+    if row["sha256"] != sha256_file(REPO_ROOT / model / "model.onnx"):
+        pytest.skip(f"{model} was rebuilt since results/fidelity_{short}.json was written")
+    out = run_script("fidelity_beyond_demos.py", "score", "--env", env_id, "--no-write", model)
+    (cells,) = [r for r in table_rows(out) if r[0] == model]
+    assert int(cells[1]) == row["n"]
+    assert float(cells[3]) == pytest.approx(row["pearson"], abs=5e-4)
+    assert float(cells[4]) == pytest.approx(row["spearman"], abs=5e-4)
+
+
+def test_fidelity_score_without_episodes_says_what_to_run():
+    env = dict(os.environ, PYTHONPATH=str(REPO_ROOT))
+    proc = subprocess.run(
+        [sys.executable, str(BENCH / "fidelity_beyond_demos.py"), "score", "--env",
+         "Pendulum-v1", "--no-write"],
+        cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode != 0
+    assert "run `collect` first" in proc.stderr
+
+
+def test_still_pose_of_the_bundled_hopper_reward():
+    """The bundled Hopper reward pays about a fifth of the demonstrator's per-step reward
+    for the reset pose held still (RESULTS.md, "still-pose ratio", fit seed 0: 0.21)."""
+    out = run_script("still_pose.py", "models/hopper")
+    (cells,) = table_rows(out)
+    reset, demos, ratio = float(cells[1]), float(cells[3]), float(cells[4])
+    zero_action, steps = re.fullmatch(r"([-\d.]+) \((\d+)\)", cells[2]).groups()
+    assert 0 < int(steps) <= 200 and float(zero_action) < demos
+    assert ratio == pytest.approx(reset / demos, abs=0.01)
+    if sha256_file(REPO_ROOT / "models/hopper/model.onnx").startswith("33676e0e"):
+        assert ratio == pytest.approx(0.21, abs=0.005)
+
+
+def test_ppo_screen_writes_resumes_and_tabulates(tmp_path):
+    """One 2048-step PPO round on the bundled Hopper reward: a JSON line with the true
+    and learned returns; a rerun skips it; `--table` renders it."""
+    out_file = tmp_path / "screen.jsonl"
+    args = ["--timesteps", "2048", "--eval-every", "2048", "--episodes", "1",
+            "-o", str(out_file), "models/hopper"]  # fmt: skip
+    run_script("ppo_screen.py", *args)
+    (line,) = out_file.read_text().splitlines()
+    row = json.loads(line)
+    assert row["model"] == "models/hopper" and row["timesteps"] == 2048 and row["seed"] == 0
+    assert row["model_sha256"] == sha256_file(REPO_ROOT / "models/hopper/model.onnx")
+    assert len(row["true_returns"]) == 1 and len(row["learned_per_step"]) == 1
+    assert row["lengths"][0] >= 1 and len(row["max_abs_z"]) == 1
+    run_script("ppo_screen.py", *args)  # resumes: nothing new to run
+    assert len(out_file.read_text().splitlines()) == 1
+    (cells,) = table_rows(run_script("ppo_screen.py", "--table", "-o", str(out_file)))
+    assert cells[0].startswith("`models/hopper`") and cells[1] == "0"
+    assert re.fullmatch(r"-?\d+ \(-?[\d.]+\)", cells[2])
+
+
+def test_wrapper_overhead_quick_runs_and_writes_nothing():
+    files = (RESULTS / "wrapper_overhead.json", BENCH / "RESULTS.md")
+    before = {p: p.stat().st_mtime for p in files}
+    out = run_script("wrapper_overhead.py", "--quick")
+    for key in ("median_steps_per_s", "ratio_single", "ratio_vector", "breakdown_us"):
+        assert f'"{key}"' in out
+    assert {p: p.stat().st_mtime for p in files} == before
