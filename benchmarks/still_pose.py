@@ -21,13 +21,15 @@ import numpy as np
 
 from gym_drex import RewardModel
 from gym_drex.demos import Demonstrations
+from gym_drex.training.report import idle_scores
 
 
 def still_scores(model_dir: str | Path, demos: str | Path | None = None, steps: int = 200,
                  seed: int = 0) -> dict[str, float]:
-    """Per-step learned reward of the reset pose, of a zero-action rollout and of the
-    demos (``demos``, default the model folder's own ``demos.npz``), and the ratio
-    reset pose / demos.
+    """:func:`gym_drex.training.report.idle_scores` of a model folder's ONNX reward:
+    the reset pose, a zero-action rollout and the demos (``demos``, default the
+    folder's own ``demos.npz``), per step, and the ratio reset pose / demos. A fit
+    writes the same figures, with its torch reward, to report.json (``idle``).
 
     Example:
         >>> still_scores("models/hopper")["ratio"] < 0.5  # doctest: +SKIP
@@ -36,21 +38,16 @@ def still_scores(model_dir: str | Path, demos: str | Path | None = None, steps: 
     model_dir = Path(model_dir)
     card = json.loads((model_dir / "card.json").read_text())
     model = RewardModel.load(model_dir)
-    env = gym.make(card["env_id"], **card.get("env_kwargs", {}))
-    obs0, _ = env.reset(seed=seed)
-    still = float(model(np.asarray(obs0, np.float32)[None])[0])
-    seen = []
-    env.reset(seed=seed)
-    for _ in range(steps):
-        obs, _, terminated, truncated, _ = env.step(np.zeros(env.action_space.shape))
-        seen.append(obs)
-        if terminated or truncated:
-            break
-    env.close()
     demo = Demonstrations.load(demos if demos is not None else model_dir / "demos.npz")
-    demo_step = float(model(np.asarray(demo.obs, np.float32)).mean())
-    return {"reset_pose": still, "zero_action": float(model(np.asarray(seen, np.float32)).mean()),
-            "zero_action_steps": len(seen), "demos": demo_step, "ratio": still / demo_step}
+    episodes = list(demo.episodes())
+    demo_obs = np.concatenate([o[1:] for o, _ in episodes])
+    demo_acts = np.concatenate([a for _, a in episodes]) if model.uses_action else None
+    env = gym.make(card["env_id"], **card.get("env_kwargs", {}))
+    try:
+        return idle_scores(model, env, demo_obs, demo_acts, uses_action=model.uses_action,
+                           steps=steps, seed=seed)  # fmt: skip
+    finally:
+        env.close()
 
 
 def main() -> None:

@@ -46,6 +46,19 @@ def test_fit_writes_a_complete_model_folder(fitted):
     assert report["onnx_parity_max_abs_diff"] < 1e-5
 
 
+def test_fit_reports_what_the_reward_pays_for_doing_nothing(fitted, demos):
+    """report.json's ``idle``: the reset pose (env seed = fit seed), a zero-action
+    rollout and the demos' next observations, scored by the reward that was exported."""
+    idle = fitted.report["idle"]
+    model = RewardModel.load(fitted.out_dir)
+    obs0, _ = gym.make("Pendulum-v1").reset(seed=fitted.card["seed"])
+    assert idle["reset_pose"] == pytest.approx(float(model(obs0[None])[0]), abs=1e-5)
+    next_obs = np.concatenate([o[1:] for o, _ in demos.episodes()])
+    assert idle["demos"] == pytest.approx(float(model(next_obs).mean()), abs=1e-5)
+    assert idle["zero_action_steps"] == 200  # Pendulum never terminates; 200 at most
+    assert idle["ratio"] == pytest.approx(idle["reset_pose"] / idle["demos"])
+
+
 def test_exported_model_matches_torch_and_loads_in_the_runtime(fitted):
     model = RewardModel.load(fitted.out_dir)
     assert model.obs_dim == 3 and not model.uses_action
@@ -88,8 +101,10 @@ def test_ground_truth_reward_is_never_used(demos, preset):
         noisy = gym_drex.fit(noisy_demos, env_id="DrexTestNoisyPendulum-v0", config=cfg)
     assert np.array_equal(noisy.predict(FIXED), clean.predict(FIXED))
     assert _graph(noisy.onnx_bytes) == _graph(clean.onnx_bytes)
-    # ... while the report, which does read the env reward, sees the noise.
+    # ... while the report, which does read the env reward, sees the noise; its idle
+    # check reads none.
     assert noisy.report["held_out"]["per_level"] != clean.report["held_out"]["per_level"]
+    assert noisy.report["idle"] == clean.report["idle"]
 
 
 def _graph(data: bytes) -> bytes:
@@ -221,6 +236,7 @@ def test_cli_fit_end_to_end(demos, tmp_path):
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "pair accuracy" in proc.stdout and str(out) in proc.stdout
+    assert "doing nothing: the reset pose held scores" in proc.stdout
     card = json.loads((out / "card.json").read_text())
     assert card["fit_config"]["noise"] == "gaussian" and card["seed"] == 2
     assert card["env_id"] == "DrexTestNoisyPendulum-v0"

@@ -204,7 +204,15 @@ def run(args: argparse.Namespace) -> int:
             f"reward {r['times_s']['reward']:.1f})\n"
             f"pair accuracy: train {fmt(acc['train'])}, validation {fmt(acc['val'])}\n"
             f"held-out correlation with the true return: pearson {fmt(ho['pearson'])}, "
-            f"spearman {fmt(ho['spearman'])} ({ho['n_trajectories']} rollouts)\n"
-            f"wrote {result.out_dir}"
+            f"spearman {fmt(ho['spearman'])} ({ho['n_trajectories']} rollouts)"
         )
+        idle = r.get("idle")
+        if idle is not None:
+            ratio = "" if idle["ratio"] is None else f", {idle['ratio']:.2f}x the demos'"
+            print(
+                f"doing nothing: the reset pose held scores {idle['reset_pose']:.3f} a step"
+                f"{ratio} {idle['demos']:.3f}; zero actions {idle['zero_action']:.3f} "
+                f"({idle['zero_action_steps']} steps)"
+            )
+        print(f"wrote {result.out_dir}")
     return 0

@@ -30,7 +30,7 @@ from gym_drex.training.bc import train_bc
 from gym_drex.training.config import FitConfig, noise_for_actions, offset_for_env
 from gym_drex.training.export import check_parity, to_onnx
 from gym_drex.training.preferences import SnippetBank, _flat_actions, sample_pairs
-from gym_drex.training.report import fidelity, plot_report
+from gym_drex.training.report import fidelity, idle_scores, plot_report
 from gym_drex.training.reward_net import RewardEnsemble, train_reward
 from gym_drex.training.rollouts import Rollout, collect_rollouts, env_spec, watches_termination
 
@@ -311,6 +311,8 @@ def fit(
         # 6. Report: true reward used here, for the first and only time.
         fid = _fidelity(learned.reward, held_out, uses_action, act_space)
         train_fid = _fidelity(learned.reward, rollouts, uses_action, act_space)
+        # What the reward pays for doing nothing (no true reward read).
+        idle = _idle(learned.reward, env_id, env_kwargs, demos, uses_action, config.seed)
     bar.close()
     times["total"] = sum(times.values())
     demo_returns = None if demos.returns is None else [float(r) for r in demos.returns]
@@ -329,6 +331,7 @@ def fit(
                             "min": int(min(r.length for r in rollouts)),
                             # rollouts that ran past the env's termination (offset)
                             "ended": sum(r.ended is not None for r in rollouts)},
+        "idle": idle,
         "onnx_parity_max_abs_diff": parity,
         "reward_offset": float(learned.reward.offset),
         "offset": offset_info,
@@ -469,6 +472,31 @@ def _fidelity(
     out = fidelity(learned, true, levels)
     out.update(learned=learned, true=true, levels=levels)
     return out
+
+
+def _idle(
+    reward: RewardEnsemble,
+    env_id: str,
+    env_kwargs: dict[str, Any],
+    demos: Demonstrations,
+    uses_action: bool,
+    seed: int,
+) -> dict[str, Any] | None:
+    """:func:`idle_scores` of the torch reward, in the env with its own termination."""
+
+    def predict(obs: np.ndarray, act: np.ndarray | None) -> np.ndarray:
+        with torch.no_grad():
+            a = None if act is None else torch.as_tensor(act)
+            return reward(torch.as_tensor(obs), a).double().numpy()
+
+    episodes = list(demos.episodes())
+    demo_obs = np.concatenate([o[1:] for o, _ in episodes])
+    demo_acts = np.concatenate([a for _, a in episodes]) if uses_action else None
+    env = gym.make(env_id, **env_kwargs)
+    try:
+        return idle_scores(predict, env, demo_obs, demo_acts, uses_action=uses_action, seed=seed)
+    finally:
+        env.close()
 
 
 def _clean(obj: Any) -> Any:

@@ -7,12 +7,14 @@ never fed back into learning.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
-__all__ = ["pearson", "spearman", "fidelity", "plot_report"]
+__all__ = ["pearson", "spearman", "fidelity", "idle_scores", "plot_report"]
 
 
 def pearson(x: np.ndarray, y: np.ndarray) -> float:
@@ -73,6 +75,87 @@ def fidelity(
         "spearman": spearman(learned, true),
         "n_trajectories": int(len(true)),
         "per_level": per_level,
+    }
+
+
+def idle_scores(
+    reward: Callable[[np.ndarray, np.ndarray | None], np.ndarray],
+    env: gym.Env,
+    demo_obs: np.ndarray,
+    demo_acts: np.ndarray | None = None,
+    *,
+    uses_action: bool = False,
+    steps: int = 200,
+    seed: int = 0,
+) -> dict[str, Any] | None:
+    """What a reward pays for doing nothing, per step, against the demonstrations.
+
+    A reward that pays almost as much for standing still as for the demonstrator's
+    behaviour gives PPO an easy optimum in an env that terminates on a fall: standing
+    is safe and the rest earns little more (benchmarks/RESULTS.md, Hopper). Three
+    per-step figures, none of which reads the true reward:
+
+    - ``reset_pose``: the reward of the env's reset observation (``env.reset(seed)``),
+      that is, of holding the start pose;
+    - ``zero_action``: the mean reward of a rollout of the action closest to zero, for
+      at most ``steps`` steps, ending where the env terminates;
+    - ``demos``: the mean reward of the demonstrations' next observations;
+
+    and ``ratio`` = reset_pose / demos (None unless demos > 0).
+
+    Args:
+        reward: ``reward(obs, act)`` -> rewards, for float32 batches of flattened next
+            observations and actions (``act`` is None unless ``uses_action``).
+        env: the env, with its standard termination; it is reset and stepped.
+        demo_obs: flattened next observations of the demos, ``(N, obs_dim)``.
+        demo_acts: the actions that led to them, when ``uses_action``.
+        uses_action: whether the reward reads the action.
+        steps: the zero-action rollout's length at most.
+        seed: the reset seed.
+
+    Returns:
+        The dict above, or None where the action space is not a Box (there is no
+        action that means "do nothing").
+
+    Example:
+        >>> import gymnasium as gym
+        >>> env = gym.make("Pendulum-v1")
+        >>> height = lambda obs, act: obs[:, 0]  # cos(angle): 1 when upright
+        >>> demos = np.array([[1.0, 0.0, 0.0]] * 4, np.float32)
+        >>> s = idle_scores(height, env, demos, steps=10)
+        >>> s["demos"], s["zero_action_steps"], s["ratio"] == s["reset_pose"]
+        (1.0, 10, True)
+    """
+    act_space = env.action_space
+    if not isinstance(act_space, gym.spaces.Box):
+        return None
+    if uses_action and demo_acts is None:
+        raise ValueError("`demo_acts` is needed when `uses_action` is true; got None")
+    null = np.clip(np.zeros(act_space.shape), act_space.low, act_space.high).astype(act_space.dtype)
+    flat_null = null.reshape(1, -1).astype(np.float32)
+
+    def score(obs: np.ndarray, acts: np.ndarray | None) -> float:
+        obs = np.asarray(obs, np.float32).reshape(len(obs), -1)
+        acts = None if not uses_action else np.asarray(acts, np.float32).reshape(len(obs), -1)
+        return float(np.mean(reward(obs, acts)))
+
+    obs0, _ = env.reset(seed=seed)
+    flat0 = gym.spaces.flatten(env.observation_space, obs0)[None]
+    reset_pose = score(flat0, flat_null)
+    seen = []
+    for _ in range(steps):
+        obs, _, terminated, truncated, _ = env.step(null)
+        seen.append(gym.spaces.flatten(env.observation_space, obs))
+        if terminated or truncated:
+            break
+    zero_action = score(np.stack(seen), np.repeat(flat_null, len(seen), 0))
+    demos = score(demo_obs, demo_acts)
+    return {
+        "reset_pose": reset_pose,
+        "zero_action": zero_action,
+        "zero_action_steps": len(seen),
+        "demos": demos,
+        "ratio": reset_pose / demos if demos > 0 else None,
     }
 
 
