@@ -4,7 +4,7 @@ These are the reproduction commands we publish, so they are run here the way a
 reader runs them (a subprocess from the repository root), each with a budget small
 enough for the suite. Where a figure is committed (the fidelity JSON, the still-pose
 ratio of the bundled Hopper reward), the script is checked to compute it again from
-the committed files. Scripts whose smallest run is a full fit or a PPO run of minutes
+the committed files; fit_variance.py runs on a tiny Pendulum config. Scripts whose smallest run is a full fit or a PPO run of minutes
 (fit_benchmark.py, offset_stats.py, termination_check.py, fidelity ``collect``) are
 left to the benchmarks themselves.
 """
@@ -128,3 +128,34 @@ def test_wrapper_overhead_quick_runs_and_writes_nothing():
     for key in ("median_steps_per_s", "ratio_single", "ratio_vector", "breakdown_us"):
         assert f'"{key}"' in out
     assert {p: p.stat().st_mtime for p in files} == before
+
+
+TINY = ["noise_levels=4", "rollouts_per_level=3", "eval_rollouts_per_level=1", "horizon=60",
+        "snippet_length=20", "n_pairs=200", "n_val_pairs=50", "bc_max_epochs=5",
+        "reward_max_epochs=2"]  # fmt: skip
+
+
+def test_fit_variance_writes_resumes_and_tabulates(tmp_path):
+    """A tiny Pendulum fit per seed (Pendulum has no saved oracle episodes, so only the
+    fit's own figures): one line per seed, a rerun adds nothing, `--table` renders it."""
+    out_file = tmp_path / "fv.jsonl"
+    args = ["tests/data/pendulum_demos.npz", "--seeds", "0", "1", "--tag", "tiny",
+            "-o", str(out_file)] + [x for kv in TINY for x in ("--set", kv)]  # fmt: skip
+    run_script("fit_variance.py", *args)
+    rows = [json.loads(x) for x in out_file.read_text().splitlines()]
+    assert [r["seed"] for r in rows] == [0, 1] and {r["tag"] for r in rows} == {"tiny"}
+    assert all(r["overrides"]["horizon"] == 60 and 1 <= r["kept_epoch"] <= r["epochs"] <= 2
+               for r in rows)  # fmt: skip
+    assert "oracle_play_pearson" not in rows[0] and rows[0]["sha256"] != rows[1]["sha256"]
+    run_script("fit_variance.py", *args)
+    assert len(out_file.read_text().splitlines()) == 2
+    (cells,) = table_rows(run_script("fit_variance.py", "--table", "-o", str(out_file)))
+    assert cells[:3] == ["tiny", "Pendulum-v1", "0,1"]
+
+
+def test_fit_variance_table_of_the_committed_results():
+    """The committed results render, with the seed-1 HalfCheetah fit that kept its
+    first epoch (RESULTS.md, "HalfCheetah: where the fit-to-fit variance comes from")."""
+    rows = table_rows(run_script("fit_variance.py", "--table"))
+    preset = next(r for r in rows if r[:2] == ["preset", "HalfCheetah-v5"])
+    assert preset[3].split(", ")[1] == "1/3"
