@@ -123,9 +123,9 @@ def score(a: argparse.Namespace) -> None:
     if a.demos:
         from gym_drex import Demonstrations
 
-        eps_d = list(Demonstrations.load(a.demos).episodes())  # rewards of s', as in a fit
-        demo_obs = np.concatenate([o[1:] for o, _ in eps_d]).astype(np.float32)
-        demo_act = np.concatenate([x for _, x in eps_d]).astype(np.float32)
+        demos = Demonstrations.load(a.demos)
+        demo_obs, demo_act = demos.scored_steps()  # rewards of s', as in a fit
+        demo_obs, demo_act = demo_obs.astype(np.float32), demo_act.astype(np.float32)
     forward = np.array([e["tag"] == "" for e in eps])
     top = np.flatnonzero(forward)[np.argsort(true[forward])[-3:]]  # the 3 best episodes
     backward = np.array([e["tag"] == "backward_" for e in eps])
@@ -149,7 +149,7 @@ def score(a: argparse.Namespace) -> None:
         if demo_obs is not None:
             r_demo = m(demo_obs, demo_act if m.uses_action else None)
             row["per_step_demos"] = float(r_demo.mean())
-            row["demos_learned_return"] = float(r_demo.sum() / len(eps_d))
+            row["demos_learned_return"] = float(r_demo.sum() / demos.n_episodes)
         if better.sum() >= 3:
             row["n_better"] = int(better.sum())
             row["pearson_better"] = pearson(learned[better], true[better])

@@ -17,7 +17,6 @@ import json
 from pathlib import Path
 
 import gymnasium as gym
-import numpy as np
 
 from gym_drex import RewardModel
 from gym_drex.demos import Demonstrations
@@ -39,9 +38,7 @@ def still_scores(model_dir: str | Path, demos: str | Path | None = None, steps: 
     card = json.loads((model_dir / "card.json").read_text())
     model = RewardModel.load(model_dir)
     demo = Demonstrations.load(demos if demos is not None else model_dir / "demos.npz")
-    episodes = list(demo.episodes())
-    demo_obs = np.concatenate([o[1:] for o, _ in episodes])
-    demo_acts = np.concatenate([a for _, a in episodes]) if model.uses_action else None
+    demo_obs, demo_acts = demo.scored_steps()
     env = gym.make(card["env_id"], **card.get("env_kwargs", {}))
     try:
         return idle_scores(model, env, demo_obs, demo_acts, uses_action=model.uses_action,

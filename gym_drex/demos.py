@@ -656,6 +656,25 @@ class Demonstrations:
         keep[last] = False
         return self.obs[keep], self.acts
 
+    def scored_steps(self) -> tuple[np.ndarray, np.ndarray]:
+        """The ``(s_{t+1}, a_t)`` pairs of every step: what a reward scores.
+
+        A fit, the ``idle`` report and the fidelity benchmarks score a step by the
+        observation it leads to (the env's reward for ``a_t`` is paid on ``s_{t+1}``),
+        so this returns every observation but each episode's first, with ``acts``.
+
+        Example:
+            >>> import numpy as np
+            >>> d = Demonstrations(np.arange(5.0)[:, None], np.zeros((3, 1)), [1, 2],
+            ...                    "Pendulum-v1")
+            >>> d.scored_steps()[0].ravel()
+            array([1., 3., 4.])
+        """
+        first = np.concatenate([[0], np.cumsum(self.lengths + 1)[:-1]])
+        keep = np.ones(len(self.obs), dtype=bool)
+        keep[first] = False
+        return self.obs[keep], self.acts
+
     def with_obs_dtype(self, dtype: Any) -> Demonstrations:
         """A copy with observations cast to ``dtype`` (e.g. float32 for smaller files).
 

@@ -70,11 +70,15 @@ def test_fidelity_score_recomputes_the_committed_correlation(env_id, short, mode
     assert row is not None, f"results/fidelity_{short}.json has no row for {model}"
     if row["sha256"] != sha256_file(REPO_ROOT / model / "model.onnx"):
         pytest.skip(f"{model} was rebuilt since results/fidelity_{short}.json was written")
-    out = run_script("fidelity_beyond_demos.py", "score", "--env", env_id, "--no-write", model)
+    demos = ["--demos", f"benchmarks/demos/{short}.npz"] if short == "halfcheetah" else []
+    out = run_script("fidelity_beyond_demos.py", "score", "--env", env_id, "--no-write",
+                     *demos, model)  # fmt: skip
     (cells,) = [r for r in table_rows(out) if r[0] == model]
     assert int(cells[1]) == row["n"]
     assert float(cells[3]) == pytest.approx(row["pearson"], abs=5e-4)
     assert float(cells[4]) == pytest.approx(row["spearman"], abs=5e-4)
+    if demos:  # the published command: the demos' learned reward per step, column 7
+        assert float(cells[6].split(" / ")[0]) == pytest.approx(row["per_step_demos"], abs=5e-3)
 
 
 def test_fidelity_score_without_episodes_says_what_to_run():

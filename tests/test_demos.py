@@ -102,6 +102,9 @@ def test_accessors():
     s, a = d.transitions()
     np.testing.assert_array_equal(s, np.concatenate([d.obs[:3], d.obs[4:6]]))
     assert a.shape == (5, 1)
+    s1, a1 = d.scored_steps()  # the observation each action leads to
+    np.testing.assert_array_equal(s1, np.concatenate([d.obs[1:4], d.obs[5:7]]))
+    np.testing.assert_array_equal(a1, d.acts)
     np.testing.assert_allclose(d.returns, [d.rews[:3].sum(), d.rews[3:].sum()])
     with pytest.raises(IndexError, match="`i` should be in"):
         d.episode(2)

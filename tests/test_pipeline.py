@@ -53,7 +53,7 @@ def test_fit_reports_what_the_reward_pays_for_doing_nothing(fitted, demos):
     model = RewardModel.load(fitted.out_dir)
     obs0, _ = gym.make("Pendulum-v1").reset(seed=fitted.card["seed"])
     assert idle["reset_pose"] == pytest.approx(float(model(obs0[None])[0]), abs=1e-5)
-    next_obs = np.concatenate([o[1:] for o, _ in demos.episodes()])
+    next_obs = np.concatenate([o[1:] for o, _ in demos.episodes()])  # independent of scored_steps
     assert idle["demos"] == pytest.approx(float(model(next_obs).mean()), abs=1e-5)
     assert idle["zero_action_steps"] == 200  # Pendulum never terminates; 200 at most
     assert idle["ratio"] == pytest.approx(idle["reset_pose"] / idle["demos"])

@@ -489,9 +489,7 @@ def _idle(
             a = None if act is None else torch.as_tensor(act)
             return reward(torch.as_tensor(obs), a).double().numpy()
 
-    episodes = list(demos.episodes())
-    demo_obs = np.concatenate([o[1:] for o, _ in episodes])
-    demo_acts = np.concatenate([a for _, a in episodes]) if uses_action else None
+    demo_obs, demo_acts = demos.scored_steps()
     env = gym.make(env_id, **env_kwargs)
     try:
         return idle_scores(predict, env, demo_obs, demo_acts, uses_action=uses_action, seed=seed)
