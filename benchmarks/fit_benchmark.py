@@ -12,7 +12,6 @@ so a stopped run continues. ``--report`` rewrites the fit section of
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -20,6 +19,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from results_io import append_row, read_rows  # this folder's results-file helpers
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results" / "fit.jsonl"
@@ -50,15 +51,7 @@ def current(row: dict) -> bool:
 
 def rows() -> list[dict]:
     """Complete lines of the results file, oldest first."""
-    if not RESULTS.exists():
-        return []
-    out = []
-    for line in RESULTS.read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
-    return [r for r in out if "key" in r]
+    return [r for r in read_rows(RESULTS) if "key" in r]
 
 
 def done() -> set[str]:
@@ -94,11 +87,7 @@ def run() -> None:
                     "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
                                 "load_avg_1m": os.getloadavg()[0]},
                 }  # fmt: skip
-                RESULTS.parent.mkdir(parents=True, exist_ok=True)
-                with open(RESULTS, "a") as f:
-                    f.write(json.dumps(line) + "\n")
-                    f.flush()
-                    os.fsync(f.fileno())
+                append_row(RESULTS, line)
                 print(f"{k}: {r['times_s']['total']:.1f} s, val acc "
                       f"{r['pair_accuracy']['val']:.3f}, r {r['held_out']['pearson']:.3f}",
                       flush=True)  # fmt: skip

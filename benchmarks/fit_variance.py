@@ -27,6 +27,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from results_io import append_row, read_rows  # this folder's results-file helpers
 
 HERE = Path(__file__).resolve().parent
 OUT = HERE / "results" / "fit_variance.jsonl"
@@ -92,7 +93,7 @@ def score_fit(
 def table(path: Path) -> str:
     """The results as markdown: one row per (tag, env), one column per figure, the
     seeds' values in order."""
-    rows = [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+    rows = read_rows(path)
     groups: dict[tuple, list] = {}
     for r in rows:
         groups.setdefault((r["tag"], r["env_id"]), []).append(r)
@@ -133,18 +134,13 @@ def main() -> None:
         p.error("give a demos file (or --table)")
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     overrides = parse_set(a.set)
-    done = set()
-    if a.out.exists():
-        done = {(r["tag"], r["demos"], r["seed"]) for r in
-                (json.loads(x) for x in a.out.read_text().splitlines() if x.strip())}  # fmt: skip
+    done = {(r["tag"], r["demos"], r["seed"]) for r in read_rows(a.out)}
     for seed in a.seeds:
         if (a.tag, a.demos, seed) in done:
             continue
         row = {"tag": a.tag, "demos": a.demos,
                **score_fit(a.demos, seed, a.preset, overrides, a.demo_return)}  # fmt: skip
-        a.out.parent.mkdir(parents=True, exist_ok=True)
-        with open(a.out, "a") as f:
-            f.write(json.dumps(row) + "\n")
+        append_row(a.out, row)
         print(json.dumps({k: row[k] for k in ("tag", "env_id", "seed", "kept_epoch",
                                                "held_out_pearson", "better_pearson")
                           if k in row}), flush=True)  # fmt: skip

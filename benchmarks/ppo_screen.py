@@ -21,12 +21,12 @@ The true reward is only read to evaluate; nothing here trains a reward model.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 from pathlib import Path
 
 import numpy as np
+from results_io import append_row, read_rows  # this folder's results-file helpers
 
 
 def _standardisation(model_path: str) -> tuple[np.ndarray, np.ndarray] | None:
@@ -94,8 +94,7 @@ def screen(model_path: str, seed: int, a: argparse.Namespace, done: set) -> None
                "env_id": target.base_env_id, "seed": seed,
                "timesteps": step, "wall_s": round(time.perf_counter() - t0, 1),
                "ppo": "stable-baselines3 defaults + VecNormalize", **ev}  # fmt: skip
-        with open(a.out, "a") as f:
-            f.write(json.dumps(row) + "\n")
+        append_row(a.out, row)
         print(f"{model_path} seed {seed} @ {step}: true {ev['true_mean']:.1f}, learned/step "
               f"{np.mean(ev['learned_per_step']):.3f}, max|z| {ev['max_abs_z']}", flush=True)
     venv.close()
@@ -104,7 +103,7 @@ def screen(model_path: str, seed: int, a: argparse.Namespace, done: set) -> None
 def table(path: str) -> str:
     """The screen's results as a markdown table: one row per (model, seed), one column
     per evaluation step, each cell "true return (learned reward per step)"."""
-    rows = [json.loads(x) for x in Path(path).read_text().splitlines() if x.strip()]
+    rows = read_rows(path)
     steps = sorted({r["timesteps"] for r in rows})
     runs: dict[tuple, dict] = {}
     for r in rows:
@@ -136,12 +135,7 @@ def main() -> None:
     if not a.models:
         p.error("give at least one reward model folder (or --table)")
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    done = set()
-    if Path(a.out).exists():
-        for line in Path(a.out).read_text().splitlines():
-            if line.strip():
-                r = json.loads(line)
-                done.add((r["model"], r["seed"], r["timesteps"]))
+    done = {(r["model"], r["seed"], r["timesteps"]) for r in read_rows(a.out)}
     for model_path in a.models:
         for seed in (int(s) for s in a.seeds.split(",")):
             screen(model_path, seed, a, done)

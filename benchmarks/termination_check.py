@@ -12,9 +12,9 @@ standard termination and true reward. One JSON line per finished run goes to
 from __future__ import annotations
 
 import argparse
-import json
-import os
 from pathlib import Path
+
+from results_io import append_row, read_rows  # this folder's results-file helpers
 
 RESULTS = Path(__file__).resolve().parent / "results" / "termination.jsonl"
 
@@ -28,9 +28,7 @@ def main() -> None:
 
     from gym_drex.training.rl import resolve_target, train_policy
 
-    done = set()
-    if RESULTS.exists():
-        done = {json.loads(x)["key"] for x in RESULTS.read_text().splitlines() if x.strip()}
+    done = {r["key"] for r in read_rows(RESULTS)}
     for seed in a.seeds:
         for terminate in (True, False):
             key = f"{a.id}/terminate={terminate}/seed{seed}/{a.timesteps}"
@@ -43,11 +41,7 @@ def main() -> None:
                     "timesteps": a.timesteps, "true_mean": rec["eval"]["true_mean"],
                     "true_std": rec["eval"]["true_std"], "lengths": rec["eval"]["lengths"],
                     "train_s": rec["times_s"]["train"], "record": rec}  # fmt: skip
-            RESULTS.parent.mkdir(parents=True, exist_ok=True)
-            with open(RESULTS, "a") as f:
-                f.write(json.dumps(line) + "\n")
-                f.flush()
-                os.fsync(f.fileno())
+            append_row(RESULTS, line)
             mean, std = line["true_mean"], line["true_std"]
             print(f"{key}: true return {mean:.1f} +- {std:.1f}", flush=True)
 

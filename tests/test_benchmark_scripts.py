@@ -4,7 +4,8 @@ These are the reproduction commands we publish, so they are run here the way a
 reader runs them (a subprocess from the repository root), each with a budget small
 enough for the suite. Where a figure is committed (the fidelity JSON, the still-pose
 ratio of the bundled Hopper reward), the script is checked to compute it again from
-the committed files; fit_variance.py runs on a tiny Pendulum config. Scripts whose smallest run is a full fit or a PPO run of minutes
+the committed files; fit_variance.py runs on a tiny Pendulum config. Scripts whose
+smallest run is a full fit or a PPO run of minutes
 (fit_benchmark.py, offset_stats.py, termination_check.py, fidelity ``collect``) are
 left to the benchmarks themselves.
 """
@@ -19,6 +20,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from script_runner import run_checkout_script
 
 from gym_drex.store import sha256_file
 
@@ -28,18 +30,7 @@ RESULTS = BENCH / "results"
 
 
 def run_script(name: str, *args: str, timeout: float = 300) -> str:
-    env = dict(os.environ, OMP_NUM_THREADS="1")
-    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO_ROOT), env.get("PYTHONPATH")]))
-    proc = subprocess.run(
-        [sys.executable, str(BENCH / name), *args],
-        cwd=REPO_ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
-    assert proc.returncode == 0, f"{name} {' '.join(args)} failed:\n{proc.stderr[-3000:]}"
-    return proc.stdout
+    return run_checkout_script(BENCH / name, *args, cwd=REPO_ROOT, timeout=timeout)
 
 
 def table_rows(text: str) -> list[list[str]]:
@@ -141,18 +132,26 @@ TINY = ["noise_levels=4", "rollouts_per_level=3", "eval_rollouts_per_level=1", "
 
 def test_fit_variance_writes_resumes_and_tabulates(tmp_path):
     """A tiny Pendulum fit per seed (Pendulum has no saved oracle episodes, so only the
-    fit's own figures): one line per seed, a rerun adds nothing, `--table` renders it."""
+    fit's own figures): one line per seed, a rerun adds nothing, `--table` renders it.
+    A run stopped while it wrote leaves a torn line: the rerun skips it and writes the
+    next record whole, on a fresh line (benchmarks/results_io.py)."""
     out_file = tmp_path / "fv.jsonl"
-    args = ["tests/data/pendulum_demos.npz", "--seeds", "0", "1", "--tag", "tiny",
-            "-o", str(out_file)] + [x for kv in TINY for x in ("--set", kv)]  # fmt: skip
+    tiny = [x for kv in TINY for x in ("--set", kv)]
+    common = ["tests/data/pendulum_demos.npz", "--tag", "tiny", "-o", str(out_file), *tiny]
+    run_script("fit_variance.py", *common, "--seeds", "0")
+    with open(out_file, "a") as f:
+        f.write('{"tag": "tiny", "demos": "tests/data/pendulum_demos.npz", "se')  # torn
+    args = [*common, "--seeds", "0", "1"]
     run_script("fit_variance.py", *args)
-    rows = [json.loads(x) for x in out_file.read_text().splitlines()]
+    lines = out_file.read_text().splitlines()
+    assert len(lines) == 3 and lines[1].endswith('"se')
+    rows = [json.loads(x) for x in (lines[0], lines[2])]
     assert [r["seed"] for r in rows] == [0, 1] and {r["tag"] for r in rows} == {"tiny"}
     assert all(r["overrides"]["horizon"] == 60 and 1 <= r["kept_epoch"] <= r["epochs"] <= 2
                for r in rows)  # fmt: skip
     assert "oracle_play_pearson" not in rows[0] and rows[0]["sha256"] != rows[1]["sha256"]
     run_script("fit_variance.py", *args)
-    assert len(out_file.read_text().splitlines()) == 2
+    assert len(out_file.read_text().splitlines()) == 3
     (cells,) = table_rows(run_script("fit_variance.py", "--table", "-o", str(out_file)))
     assert cells[:3] == ["tiny", "Pendulum-v1", "0,1"]
 

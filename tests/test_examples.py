@@ -7,14 +7,12 @@ the package and its bundled models. Times are for the project's 2-core machine.
 
 from __future__ import annotations
 
-import os
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import gymnasium as gym
 import pytest
+from script_runner import run_checkout_script
 
 import gym_drex  # noqa: F401  (registers the bundled models)
 
@@ -28,21 +26,8 @@ needs_cheetah = pytest.mark.skipif(
 
 
 def run_example(name: str, tmp_path, *args: str, timeout: float = 300) -> str:
-    env = dict(os.environ)
-    env["GYM_DREX_HOME"] = str(tmp_path / "drex-home")
-    env["OMP_NUM_THREADS"] = "1"
-    # SubprocVecEnv workers must import this checkout's gym_drex.
-    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO_ROOT), env.get("PYTHONPATH")]))
-    proc = subprocess.run(
-        [sys.executable, str(EXAMPLES / name), *args],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
-    assert proc.returncode == 0, f"{name} failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}"
-    return proc.stdout
+    home = {"GYM_DREX_HOME": str(tmp_path / "drex-home")}  # an empty model store
+    return run_checkout_script(EXAMPLES / name, *args, cwd=tmp_path, env=home, timeout=timeout)
 
 
 def test_every_example_is_tested():
