@@ -84,7 +84,7 @@ def test_other_seed_other_model(demos, fitted):
     assert not np.allclose(other.predict(FIXED), fitted.predict(FIXED))
 
 
-@pytest.mark.parametrize("preset", ["improved", "drex"])
+@pytest.mark.parametrize("preset", ["improved", "drex", "improved+still_pose"])
 def test_ground_truth_reward_is_never_used(demos, preset):
     """Fitting where every env reward, and every demo reward, is replaced by noise gives
     the same reward as fitting on the real rewards: the ONNX graphs are identical but for
@@ -93,7 +93,9 @@ def test_ground_truth_reward_is_never_used(demos, preset):
 
     import drex_test_envs  # noqa: F401  (registers DrexTestNoisyPendulum-v0)
 
-    cfg = FitConfig.from_dict({**tiny_config().to_dict(), **_preset_fields(preset)})
+    name, _, extra = preset.partition("+")
+    knobs = {"still_pose_level": 0.5} if extra else {}
+    cfg = FitConfig.from_dict({**tiny_config().to_dict(), **_preset_fields(name), **knobs})
     clean = gym_drex.fit(demos, config=cfg)
     noise = np.random.default_rng(7).normal(size=demos.rews.shape) * 1000
     noisy_demos = dataclasses.replace(demos, rews=noise)
@@ -113,6 +115,40 @@ def _graph(data: bytes) -> bytes:
     proto = onnx.load_from_string(data)
     del proto.metadata_props[:]
     return proto.SerializeToString()
+
+
+def test_still_pose_ranks_the_reset_pose_held_still_at_its_level(demos, monkeypatch):
+    """``still_pose_level``: rollouts_per_level more rollouts in the bank, each one reset
+    observation repeated with zero actions, at that noise level; pairs rank them against
+    the noisy rollouts (and one of them gives validation pairs only)."""
+    seen = {}
+    real = pipeline.train_reward
+
+    def spy(bank, train_pairs, val_pairs, **kw):
+        seen.update(bank=bank, train=train_pairs, val=val_pairs)
+        return real(bank, train_pairs, val_pairs, **kw)
+
+    monkeypatch.setattr(pipeline, "train_reward", spy)
+    cfg = tiny_config(still_pose_level=0.5)  # levels 0, 0.317, 0.633, 0.95; margin 0.3
+    result = gym_drex.fit(demos, config=cfg)
+    bank, n = seen["bank"], cfg.rollouts_per_level
+    assert len(bank.levels) == (cfg.noise_levels + 1) * n
+    still = np.flatnonzero(bank.levels == 0.5)
+    assert still.tolist() == list(range(cfg.noise_levels * n, (cfg.noise_levels + 1) * n))
+    env = gym.make("Pendulum-v1")
+    for k, row in enumerate(still):
+        obs0, _ = env.reset(seed=cfg.seed * 1_000_003 + 900_000 + k)
+        np.testing.assert_allclose(bank.obs[row, : cfg.horizon], np.tile(obs0, (cfg.horizon, 1)))
+    p = seen["train"]
+    preferred_over_still = bank.levels[p.ri[np.isin(p.rj, still)]]
+    below_still = bank.levels[p.rj[np.isin(p.ri, still)]]
+    assert len(preferred_over_still) and set(preferred_over_still) == {0.0}  # 0.5 - 0.3
+    assert len(below_still) and set(below_still) == {0.95}
+    val_rows = set(seen["val"].ri) | set(seen["val"].rj)
+    assert still[-1] in val_rows and not ({still[-1]} & (set(p.ri) | set(p.rj)))
+    assert result.card["fit_config"]["still_pose_level"] == 0.5
+    with pytest.raises(ValueError, match="`still_pose_level` should be None or in"):
+        tiny_config(still_pose_level=0.1)
 
 
 def test_validation_pairs_use_rollouts_training_pairs_do_not(demos, monkeypatch):

@@ -123,6 +123,14 @@ class FitConfig:
     noise_margin: float = _f(
         0.3, "Least noise-level difference between the two rollouts of a pair."
     )
+    still_pose_level: float | None = _f(
+        None,
+        "Also rank the env's reset pose held still (zero actions) as rollouts_per_level "
+        "rollouts at this noise level: below every rollout at least noise_margin less noisy, "
+        "above every one that much noisier. The prior that doing nothing is worse than the "
+        "demonstrator's play, as D-REX's is that noise is (None: off; an experiment, see "
+        "benchmarks/RESULTS.md).",
+    )
     # -- 4. reward learning
     gamma: float = _f(0.99, "Discount of the snippet value (1.0: undiscounted sum, baseline).")
     eta: float = _f(0.1, "Preference noise: P = eta/2 + (1-eta) sigmoid(x) (0: Bradley-Terry).")
@@ -212,6 +220,14 @@ class FitConfig:
             "noise_margin",
             f"smaller than max_noise ({self.max_noise}) so that pairs exist",
         )
+        check(
+            self.still_pose_level is None
+            or (not isinstance(self.still_pose_level, bool)
+                and self.noise_margin <= self.still_pose_level <= 1),
+            "still_pose_level",
+            f"None or in [noise_margin ({self.noise_margin}), 1], so that some rollouts rank "
+            "above it",
+        )  # fmt: skip
         check(all(h >= 1 for h in self.reward_hidden), "reward_hidden", "positive sizes")
         check(all(h >= 1 for h in self.bc_hidden), "bc_hidden", "positive sizes")
 

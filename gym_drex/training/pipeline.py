@@ -32,7 +32,13 @@ from gym_drex.training.export import check_parity, to_onnx
 from gym_drex.training.preferences import SnippetBank, _flat_actions, sample_pairs
 from gym_drex.training.report import fidelity, idle_scores, plot_report
 from gym_drex.training.reward_net import RewardEnsemble, train_reward
-from gym_drex.training.rollouts import Rollout, collect_rollouts, env_spec, watches_termination
+from gym_drex.training.rollouts import (
+    Rollout,
+    collect_rollouts,
+    env_spec,
+    flatten_obs,
+    watches_termination,
+)
 
 __all__ = ["fit", "FitResult", "default_model_id"]
 
@@ -250,12 +256,15 @@ def fit(
 
         # 3. Automatic ranking: less noise is better; equal-length snippet pairs.
         t = time.perf_counter()
-        bank = SnippetBank(rollouts, use_action=config.use_action, act_space=act_space)
+        still: list[Rollout] = []
+        if config.still_pose_level is not None:
+            still = _still_rollouts(env_id, env_kwargs, config, act_space)
+        bank = SnippetBank(rollouts + still, use_action=config.use_action, act_space=act_space)
         rng = np.random.default_rng([config.seed, 2])
         pair_kw = dict(snippet_length=config.snippet_length, margin=config.noise_margin, rng=rng)
         # Validation pairs come from rollouts no training pair uses (the last rollout of
         # each level), so early stopping and the reported accuracy are out of sample.
-        is_val = _validation_rollouts(len(rollouts), config.rollouts_per_level)
+        is_val = _validation_rollouts(len(bank.lengths), config.rollouts_per_level)
         lengths_tr = np.where(is_val, 0, bank.lengths)
         lengths_va = np.where(is_val, bank.lengths, 0)
         train_pairs = sample_pairs(bank.levels, lengths_tr, n_pairs=config.n_pairs, **pair_kw)
@@ -276,7 +285,12 @@ def fit(
         )  # fmt: skip
         offset_info: dict[str, Any] = {"rule": "none"}
         if config.nonnegative:
-            offset_info = _offset(learned.reward, bank, config.output, config.offset, rollouts)
+            # On the noisy rollouts only: the still pose is not a rollout of the policy.
+            noisy_bank = bank if not still else SnippetBank(
+                rollouts, use_action=config.use_action, act_space=act_space)  # fmt: skip
+            offset_info = _offset(
+                learned.reward, noisy_bank, config.output, config.offset, rollouts
+            )
             learned.reward.offset.fill_(offset_info["value"])
         times["reward"] = time.perf_counter() - t
 
@@ -381,6 +395,34 @@ def fit(
         written = Path(out_dir)
     bar.update(1)
     return FitResult(written, _clean(report), _clean(card), learned.reward, data)
+
+
+def _still_rollouts(
+    env_id: str, env_kwargs: dict[str, Any], config: FitConfig, act_space: gym.Space
+) -> list[Rollout]:
+    """``rollouts_per_level`` rollouts that hold a reset pose still for the horizon,
+    with zero actions, at noise level ``still_pose_level``. Each is one reset
+    observation repeated (other env seeds than the noisy rollouts'); no step is run, so
+    no reward, true or learned, is read.
+    """
+    if config.use_action and not isinstance(act_space, gym.spaces.Box):
+        raise ValueError(
+            "`still_pose_level` with `use_action` needs a Box action space (zero actions "
+            f"mean holding still); {env_id} has {type(act_space).__name__} actions"
+        )
+    env = gym.make(env_id, **env_kwargs)
+    try:
+        out = []
+        for k in range(config.rollouts_per_level):
+            obs, _ = env.reset(seed=config.seed * 1_000_003 + 900_000 + k)
+            flat = flatten_obs(env.observation_space, obs)
+            h = config.horizon
+            acts = np.zeros((h, *act_space.shape), dtype=act_space.dtype)
+            out.append(Rollout(np.tile(flat, (h + 1, 1)), acts, np.zeros(h),
+                               float(config.still_pose_level), h))  # fmt: skip
+        return out
+    finally:
+        env.close()
 
 
 def _validation_rollouts(n: int, per_level: int) -> np.ndarray:
