@@ -40,6 +40,12 @@ def test_committed_grids_load():
     sb3 = load_grid(GRIDS / "table2_sb3.toml")
     assert sb3.ppo == "sb3" and t2.ppo == t3.ppo == "zoo"
     assert {c.key for c in sb3.cells()} == {c.key for c in t2.cells() if c.env_id == "Hopper-v5"}
+    # The still-pose prior: table2_sb3's improved cells with one knob changed.
+    still = load_grid(GRIDS / "hopper_still_sb3.toml")
+    assert still.ppo == "sb3" and still.fit == {"still_pose_level": 1.0}
+    assert {c.key for c in still.cells()} == {c.key for c in sb3.cells() if c.variant == "improved"}
+    for c in still.cells():
+        assert still.fit_config(c) == {**sb3.fit_config(c), "still_pose_level": 1.0}
 
 
 def _grid_file(tmp_path, body: str):
