@@ -226,7 +226,10 @@ def test_interrupt_while_writing_leaves_nothing(demos, tmp_path, monkeypatch):
 
 
 def test_demos_that_do_not_fit_the_env(demos):
-    with pytest.raises(ValueError, match="3 columns, but Hopper-v5 observations have 11"):
+    with (
+        pytest.warns(UserWarning, match="`env_id` in <memory> is 'Pendulum-v1'"),
+        pytest.raises(ValueError, match="3 columns, but Hopper-v5 observations have 11"),
+    ):
         gym_drex.fit(demos, env_id="Hopper-v5", config=tiny_config())
 
 
