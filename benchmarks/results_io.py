@@ -15,6 +15,11 @@ import os
 from pathlib import Path
 from typing import Any
 
+# Appends as the grid runner does: on a fresh line after a torn one, flushed to disk.
+from gym_drex.training.bench import append_line as append_row
+
+__all__ = ["read_rows", "append_row"]
+
 
 def read_rows(path: str | os.PathLike) -> list[dict[str, Any]]:
     """The complete JSON-object lines of ``path``, oldest first ([] when it is absent).
@@ -35,28 +40,3 @@ def read_rows(path: str | os.PathLike) -> list[dict[str, Any]]:
         if isinstance(row, dict):
             out.append(row)
     return out
-
-
-def append_row(path: str | os.PathLike, row: dict[str, Any]) -> None:
-    """Append ``row`` as one JSON line to ``path`` (made with its folder if needed),
-    on a fresh line after a torn one, flushed to disk before returning.
-
-    Example:
-        >>> import pathlib, tempfile
-        >>> p = pathlib.Path(tempfile.mkdtemp()) / "r.jsonl"
-        >>> _ = p.write_text('{"a": 1}\\n{"a": ')  # a stop while writing
-        >>> append_row(p, {"a": 2})
-        >>> read_rows(p)
-        [{'a': 1}, {'a': 2}]
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a+b") as f:
-        f.seek(0, os.SEEK_END)
-        if f.tell() > 0:
-            f.seek(-1, os.SEEK_END)
-            if f.read(1) != b"\n":
-                f.write(b"\n")
-        f.write((json.dumps(row) + "\n").encode())
-        f.flush()
-        os.fsync(f.fileno())

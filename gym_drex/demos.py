@@ -651,10 +651,7 @@ class Demonstrations:
             >>> d.transitions()[0].ravel()
             array([0., 2., 3.])
         """
-        last = np.cumsum(self.lengths + 1) - 1
-        keep = np.ones(len(self.obs), dtype=bool)
-        keep[last] = False
-        return self.obs[keep], self.acts
+        return self.obs[self._all_but(np.cumsum(self.lengths + 1) - 1)], self.acts
 
     def scored_steps(self) -> tuple[np.ndarray, np.ndarray]:
         """The ``(s_{t+1}, a_t)`` pairs of every step: what a reward scores.
@@ -671,9 +668,13 @@ class Demonstrations:
             array([1., 3., 4.])
         """
         first = np.concatenate([[0], np.cumsum(self.lengths + 1)[:-1]])
+        return self.obs[self._all_but(first)], self.acts
+
+    def _all_but(self, rows: np.ndarray) -> np.ndarray:
+        """A mask of ``obs`` rows with ``rows`` (one per episode) left out."""
         keep = np.ones(len(self.obs), dtype=bool)
-        keep[first] = False
-        return self.obs[keep], self.acts
+        keep[rows] = False
+        return keep
 
     def with_obs_dtype(self, dtype: Any) -> Demonstrations:
         """A copy with observations cast to ``dtype`` (e.g. float32 for smaller files).

@@ -29,7 +29,7 @@ except ImportError:  # Python 3.10
 
 __all__ = [
     "Grid", "Cell", "load_grid", "done_cells", "config_matches", "knobs_match", "run_cell",
-    "run_grid", "read_results",
+    "run_grid", "read_results", "append_line",
 ]
 
 VARIANTS = ("improved", "drex", "oracle")
@@ -467,7 +467,20 @@ def run_cell(cell: Cell, grid: Grid, workdir: str) -> dict[str, Any]:
     }
 
 
-def _append(results: Path, line: dict[str, Any]) -> None:
+def append_line(results: str | os.PathLike, line: dict[str, Any]) -> None:
+    """Append ``line`` as one JSON line to ``results`` (made with its folder if needed),
+    flushed to disk before returning. A stop in the middle of an earlier write leaves a
+    torn last line: the record starts on a fresh line, and readers skip the torn one.
+
+    Example:
+        >>> import pathlib, tempfile
+        >>> p = pathlib.Path(tempfile.mkdtemp()) / "r.jsonl"
+        >>> _ = p.write_text('{"a": 1}\\n{"a": ')  # a stop while writing
+        >>> append_line(p, {"a": 2})
+        >>> p.read_text().splitlines()
+        ['{"a": 1}', '{"a": ', '{"a": 2}']
+    """
+    results = Path(results)
     results.parent.mkdir(parents=True, exist_ok=True)
     with open(results, "a+b") as f:
         # A stop in the middle of a write leaves a torn last line without its
@@ -554,7 +567,7 @@ def run_grid(
     workdir = str(workdir)
 
     def finish(line: dict[str, Any]) -> None:
-        _append(results, line)
+        append_line(results, line)
         written.append(line)
         log(_done_message(line))
 
