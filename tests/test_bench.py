@@ -42,10 +42,10 @@ def test_committed_grids_load():
     assert {c.key for c in sb3.cells()} == {c.key for c in t2.cells() if c.env_id == "Hopper-v5"}
     # The still-pose prior: table2_sb3's improved cells with one knob changed.
     still = load_grid(GRIDS / "hopper_still_sb3.toml")
-    assert still.ppo == "sb3" and still.fit == {"still_pose_level": 1.0}
+    assert still.ppo == "sb3" and still.fit == {"still_pose_level": 0.8}
     assert {c.key for c in still.cells()} == {c.key for c in sb3.cells() if c.variant == "improved"}
     for c in still.cells():
-        assert still.fit_config(c) == {**sb3.fit_config(c), "still_pose_level": 1.0}
+        assert still.fit_config(c) == {**sb3.fit_config(c), "still_pose_level": 0.8}
 
 
 def _grid_file(tmp_path, body: str):
