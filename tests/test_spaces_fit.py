@@ -1,6 +1,8 @@
 """Fits beyond Box observations and state-only rewards: Dict observations, Discrete
 actions, action-dependent rewards; each checked end to end against the runtime."""
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -47,6 +49,24 @@ def test_dict_observations_fit_and_wrap(tmp_path):
     obs, r, *_ = env.step(np.array([0.3], np.float32))
     flat = gym.spaces.flatten(env.observation_space, obs)[None]
     assert r == pytest.approx(float(res.predict(flat)[0]), abs=1e-5)
+
+
+def test_still_pose_on_dict_observations_and_discrete_actions():
+    """The still pose is the flattened reset observation; on Discrete actions it needs
+    a state-only reward (zero actions mean holding still only in a Box)."""
+    import drex_test_envs  # noqa: F401
+
+    def policy(o):
+        return np.clip(-2 * o["angle"][1:2] - 0.5 * o["velocity"], -2, 2)
+
+    res = gym_drex.fit(record("DrexTestDictPendulum-v0", policy),
+                       config=tiny_config(still_pose_level=0.5))  # fmt: skip
+    assert res.card["fit_config"]["still_pose_level"] == 0.5
+    cartpole = record("CartPole-v1", lambda o: int(o[2] > 0), steps=60)
+    cfg = tiny_config(horizon=50, noise="epsilon", still_pose_level=0.5)
+    assert gym_drex.fit(cartpole, config=cfg).card["fit_config"]["still_pose_level"] == 0.5
+    with pytest.raises(ValueError, match="`still_pose_level` with `use_action` needs a Box"):
+        gym_drex.fit(cartpole, config=dataclasses.replace(cfg, use_action=True))
 
 
 def test_discrete_actions_with_an_action_dependent_reward(tmp_path):

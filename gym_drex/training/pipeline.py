@@ -403,7 +403,8 @@ def _still_rollouts(
     """``rollouts_per_level`` rollouts that hold a reset pose still for the horizon,
     with zero actions, at noise level ``still_pose_level``. Each is one reset
     observation repeated (other env seeds than the noisy rollouts'); no step is run, so
-    no reward, true or learned, is read.
+    no reward, true or learned, is read. They join the bank, so they also enter the
+    reward net's input standardisation (5 of 105 rollouts with the preset's counts).
     """
     if config.use_action and not isinstance(act_space, gym.spaces.Box):
         raise ValueError(
@@ -417,7 +418,9 @@ def _still_rollouts(
             obs, _ = env.reset(seed=config.seed * 1_000_003 + 900_000 + k)
             flat = flatten_obs(env.observation_space, obs)
             h = config.horizon
-            acts = np.zeros((h, *act_space.shape), dtype=act_space.dtype)
+            # Read only with use_action (Box, checked above); Dict/Tuple spaces have no
+            # shape, and their placeholder is never looked at.
+            acts = np.zeros((h, *(act_space.shape or ())), dtype=act_space.dtype or np.float32)
             out.append(Rollout(np.tile(flat, (h + 1, 1)), acts, np.zeros(h),
                                float(config.still_pose_level), h))  # fmt: skip
         return out
