@@ -76,7 +76,13 @@ def test_batched_call_matches_formula(make_onnx):
 @given(arrays(np.float64, (4, 3), elements=st.floats(-1e3, 1e3)))
 def test_call_and_reward_one_agree_with_formula(obs):
     model = _shared_model()
-    np.testing.assert_allclose(model(obs), reference(obs), rtol=1e-5, atol=1e-5)
+    # The model computes in float32 from float32 inputs (the ONNX contract), so where
+    # large terms cancel, w . obs carries float32 rounding of the order of
+    # eps32 * sum |w_i obs_i| (Hypothesis found 1.8e-5 at |obs| ~ 1e3): the reference
+    # takes the same float32 inputs, and the bound scales with the terms.
+    obs32 = obs.astype(np.float32).astype(np.float64)
+    bound = 1e-5 + 4 * np.finfo(np.float32).eps * (np.abs(obs32) @ np.abs(W3))
+    assert np.all(np.abs(model(obs) - reference(obs32)) <= bound)
     for row, want in zip(obs, model(obs), strict=True):
         assert model.reward_one(row) == pytest.approx(float(want), rel=1e-6, abs=1e-6)
 
