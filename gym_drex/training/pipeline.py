@@ -285,12 +285,7 @@ def fit(
         )  # fmt: skip
         offset_info: dict[str, Any] = {"rule": "none"}
         if config.nonnegative:
-            # On the noisy rollouts only: the still pose is not a rollout of the policy.
-            noisy_bank = bank if not still else SnippetBank(
-                rollouts, use_action=config.use_action, act_space=act_space)  # fmt: skip
-            offset_info = _offset(
-                learned.reward, noisy_bank, config.output, config.offset, rollouts
-            )
+            offset_info = _offset(learned.reward, bank, config.output, config.offset, rollouts)
             learned.reward.offset.fill_(offset_info["value"])
         times["reward"] = time.perf_counter() - t
 
@@ -467,13 +462,16 @@ def _offset(
     """
     steps = np.arange(bank.obs.shape[1])[None, :]
     real = steps < bank.lengths[:, None]  # no padding
+    real[len(rollouts) :] = False  # bank rows past the rollouts: the still pose, not play
     info: dict[str, Any] = {}
     if rule == "absorbing":
-        ended = np.array([bank.obs.shape[1] if r.ended is None else r.ended for r in rollouts])
+        ended = np.full(len(bank.lengths), bank.obs.shape[1])
+        ended[: len(rollouts)] = [bank.obs.shape[1] if r.ended is None else r.ended
+                                  for r in rollouts]  # fmt: skip
         after = (steps >= ended[:, None]) & real
         if after.any():
             value = -float(_raw_reward(reward, bank, after).mean())
-            noisier = (bank.levels >= np.median(bank.levels))[:, None]
+            noisier = (bank.levels >= np.median(bank.levels[: len(rollouts)]))[:, None]
             before = float(_raw_reward(reward, bank, real & ~after & noisier).mean()) + value
             info = {"noisier_half_before_termination": before}
             if before > 0:
