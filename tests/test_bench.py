@@ -46,6 +46,14 @@ def test_committed_grids_load():
     assert {c.key for c in still.cells()} == {c.key for c in sb3.cells() if c.variant == "improved"}
     for c in still.cells():
         assert still.fit_config(c) == {**sb3.fit_config(c), "still_pose_level": 0.8}
+    # ... and on HalfCheetah, Table 2's improved cells with the same knob.
+    hc = load_grid(GRIDS / "halfcheetah_still.toml")
+    assert hc.ppo == "zoo" and hc.fit == {"still_pose_level": 0.8}
+    assert (hc.timesteps, hc.eval_episodes) == (t2.timesteps, t2.eval_episodes)
+    assert {c.key for c in hc.cells()} == {
+        c.key for c in t2.cells() if c.variant == "improved" and c.env_id == "HalfCheetah-v5"}
+    for c in hc.cells():
+        assert hc.fit_config(c) == {**t2.fit_config(c), "still_pose_level": 0.8}
 
 
 def _grid_file(tmp_path, body: str):
