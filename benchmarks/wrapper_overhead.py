@@ -272,7 +272,7 @@ Where the time goes (median microseconds per call):
 {parts}
 
 Reading: the wrapper's own Python (the extra `step` frame, flattening, the `info`
-entry) costs about a microsecond a step; the rest is onnxruntime. For the 2x256 MLP,
+entry) costs 1-2.5 microseconds a step; the rest is onnxruntime. For the 2x256 MLP,
 inference between two MuJoCo steps costs more than the same call with hot caches: the
 net's ~280 KB of float32 weights are out of L1 after the simulator has run. The
 linear net's 17 weights are not, and its call is mostly onnxruntime's fixed cost. On
