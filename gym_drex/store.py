@@ -397,8 +397,9 @@ def install(
     Args:
         source: a model folder, a ``.zip`` / ``.tar.gz`` of one, or a bare ``.onnx``.
         env_id: the base env of a bare ``.onnx`` (default: its metadata's ``env_id``).
-        model_id: the id for a bare ``.onnx`` (default: its metadata's, else
-            ``DREX-<Env>-v0``).
+        model_id: the id to install under (default: the card's; for a bare ``.onnx``,
+            its metadata's, else ``DREX-<Env>-v0``). Given for a folder or archive, it
+            rewrites the installed copy's card; the source is not touched.
         force: replace a model with the same id (a user model) or shadow it (bundled).
 
     Returns:
@@ -452,6 +453,13 @@ def install(
             )
         if source.is_dir():
             folder = _model_root(folder, source)
+        if folder is not staging and env_id is not None:
+            raise ValueError(
+                f"`env_id` names the env of a bare .onnx file; {str(source)!r} has a "
+                f"{CARD_FILENAME}, whose `env_id` is used. Received env_id={env_id!r}"
+            )
+        if folder is not staging and model_id is not None:
+            folder = _renamed_copy(folder, source, model_id, Path(tmp) / "renamed")
         card = _verify(folder, source)
         new_id = card["id"]
         clashes = [e for e in find_models() if e.id == new_id]
@@ -486,6 +494,28 @@ def install(
     entry = _read_entry(dest, "user")
     assert entry is not None
     return entry
+
+
+def _renamed_copy(folder: Path, source: Path, model_id: str, dest: Path) -> Path:
+    """A copy of model ``folder`` at ``dest`` whose card's ``id`` is ``model_id``."""
+    if not isinstance(model_id, str) or not model_id:
+        raise ValueError(f"`model_id` should be an id like 'DREX-MyEnv-v0'. Received {model_id!r}")
+    card_path = folder / CARD_FILENAME
+    if not card_path.is_file():
+        raise FileNotFoundError(
+            f"`source` {str(source)!r} should hold {CARD_FILENAME} next to {MODEL_FILENAME}"
+        )
+    shutil.copytree(folder, dest, symlinks=True)
+    try:
+        card = json.loads(card_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{CARD_FILENAME} of {str(source)!r} is unreadable: {e}") from None
+    if not isinstance(card, dict):
+        raise ValueError(f"{CARD_FILENAME} of {str(source)!r} should hold a JSON object")
+    card["id"] = model_id
+    (dest / CARD_FILENAME).unlink()  # a symlinked card must not be written through
+    (dest / CARD_FILENAME).write_text(json.dumps(card, indent=2) + "\n", encoding="utf-8")
+    return dest
 
 
 def _check_foreign_id(model_id: str) -> None:

@@ -84,6 +84,24 @@ def test_install_bare_onnx(model_store, tmp_path):
     assert gym.make(other.id).spec.id == "DREX-TestBare-v2"
 
 
+@pytest.mark.parametrize("kind", ["folder", "zip"])
+def test_install_under_another_id(model_store, src, tmp_path, kind):
+    """``--id`` renames a folder or archive on install; the source's card is untouched."""
+    before = (src / "card.json").read_bytes()
+    source = src if kind == "folder" else _zip(src, tmp_path / "m.zip")
+    entry = store.install(source, model_id="DREX-TestRenamed-v1")
+    model_store.registered.append(entry.id)
+    assert entry.id == "DREX-TestRenamed-v1" and entry.path.name == "DREX-TestRenamed-v1"
+    assert json.loads((entry.path / "card.json").read_text())["id"] == "DREX-TestRenamed-v1"
+    assert (src / "card.json").read_bytes() == before
+    assert [e.id for e in store.find_models("user")] == ["DREX-TestRenamed-v1"]
+    assert gym.make("DREX-TestRenamed-v1").spec.id == "DREX-TestRenamed-v1"
+    with pytest.raises(ValueError, match=r"`id` in card.json should look like"):
+        store.install(src, model_id="not-an-id")
+    with pytest.raises(ValueError, match=r"`env_id` names the env of a bare .onnx"):
+        store.install(src, env_id="Hopper-v5")
+
+
 def test_install_refuses_clash_unless_forced(model_store, src):
     store.install(src)
     model_store.registered.append(ID)
@@ -207,6 +225,22 @@ def test_cli(model_store, src, capsys, tmp_path, monkeypatch):
     assert main(["models", "remove", ID]) == 1
 
 
+def test_cli_list_marks_a_shadowed_bundled_model(model_store, src, capsys, tmp_path, monkeypatch):
+    bundled = tmp_path / "bundled"
+    write_model_folder(bundled / "cheetah", model_id=ID)
+    monkeypatch.setattr(store, "bundled_models_dir", lambda: bundled)
+    store.install(src, force=True)
+    model_store.registered.append(ID)
+    assert main(["models", "list"]) == 0
+    rows = [line.split() for line in capsys.readouterr().out.splitlines()[1:]]
+    assert [r[:4] for r in rows] == [[ID, "HalfCheetah-v5", "bundled", "(shadowed)"],
+                                     [ID, "HalfCheetah-v5", "user", "0.800"]]
+    assert main(["models", "list", "--json"]) == 0
+    listed = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [(r["source"], r["active"]) for r in listed] == [("bundled", False), ("user", True)]
+    assert gym.spec(ID).kwargs["reward_model"] == listed[1]["path"]
+
+
 def test_cli_models_imports_no_torch(model_store, python):
     import subprocess
 
@@ -223,3 +257,27 @@ def test_sha256_file(tmp_path):
     p = tmp_path / "x"
     p.write_bytes(np.arange(10, dtype=np.uint8).tobytes())
     assert store.sha256_file(p) == hashlib.sha256(bytes(range(10))).hexdigest()
+
+
+def test_readme_table_matches_the_bundled_cards():
+    """README's pretrained-models table is the bundled cards' figures, rounded as shown."""
+    import re
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    rows = [line for line in readme.splitlines() if line.startswith("| `DREX-")]
+    cards = {e.id: e.card for e in store.find_models("bundled")}
+    assert sorted(r.split("`")[1] for r in rows) == sorted(cards)
+
+    def number(cell: str) -> float:
+        return float(re.match(r"\s*\**([-0-9.]+)", cell).group(1))
+
+    for row in rows:
+        cells = row.strip("|").split("|")
+        card = cards[cells[0].strip().strip("`")]
+        m = card["metrics"]
+        assert card["env_id"] in cells[1]
+        shown = [number(cells[i]) for i in (2, 4, 5, 6, 8)]
+        want = [round(m["demo_mean_return"]), round(m["pair_accuracy"], 3),
+                round(m["pearson"], 3), round(m["spearman"], 3), round(card["fit_time_s"])]
+        assert shown == want, cells[0]

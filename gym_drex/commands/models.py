@@ -44,7 +44,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     inst.add_argument("--env", dest="env_id", default=None,
                       help="base Gymnasium env of a bare .onnx file")
     inst.add_argument("--id", dest="model_id", default=None,
-                      help="id for a bare .onnx file (default: DREX-<Env>-v0)")
+                      help="install under this id (default: the card's; for a bare .onnx "
+                      "file, DREX-<Env>-v0)")
     inst.add_argument("--force", action="store_true", help="replace a model with the same id")
     rm = sub.add_parser("remove", help="delete a user-installed model")
     rm.add_argument("model_id", metavar="ID")
@@ -78,6 +79,9 @@ def run(args: argparse.Namespace) -> int:
     out = sys.stdout
     if args.action == "list":
         entries = store.find_models()
+        # Registration goes through the entries in this order, so the last entry of
+        # an id is the one gym.make uses (a user model shadows a bundled one).
+        active = {e.id: e.path for e in entries}
         rows = [
             {
                 "id": e.id,
@@ -86,6 +90,7 @@ def run(args: argparse.Namespace) -> int:
                 "correlation": e.correlation,
                 "size": e.size,
                 "path": str(e.path),
+                "active": active[e.id] == e.path,
             }
             for e in entries
         ]
@@ -100,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
             (
                 r["id"],
                 r["env"],
-                r["source"],
+                r["source"] if r["active"] else f"{r['source']} (shadowed)",
                 "-" if r["correlation"] is None else f"{r['correlation']:.3f}",
                 _size(r["size"]),
             )

@@ -6,8 +6,8 @@ injection), :mod:`~gym_drex.training.preferences` (automatic ranking and the los
 :mod:`~gym_drex.training.reward_net` (reward learning), :mod:`~gym_drex.training.export`
 (ONNX), :mod:`~gym_drex.training.report`; :mod:`~gym_drex.training.pipeline` runs them.
 
-DESIGN.md calls this folder ``fit/``; it is ``training/`` so that ``gym_drex.fit`` can
-stay a plain function: a subpackage named ``fit`` would replace the ``gym_drex.fit``
+This folder is ``training/``, not ``fit/``, so that ``gym_drex.fit`` can stay a plain
+function: a subpackage named ``fit`` would replace the ``gym_drex.fit``
 attribute with itself the moment it is imported.
 
 Importing this package (and :mod:`~gym_drex.training.config`) loads no torch, so

@@ -147,8 +147,8 @@ class FitConfig:
     nonnegative: bool = _f(
         True,
         "Shift the trained reward by a constant (offset says which). Preferences ignore "
-        "constants; PPO in envs that terminate does not: the constant is what each step of "
-        "survival is worth, and a reward below 0 teaches it to end episodes early.",
+        "constants; PPO in envs that terminate does not: the constant sets what a step of "
+        "survival is worth against ending the episode.",
     )
     offset: Literal["floor", "absorbing"] = _f(
         "absorbing",
@@ -231,7 +231,7 @@ class FitConfig:
         check(all(h >= 1 for h in self.reward_hidden), "reward_hidden", "positive sizes")
         check(all(h >= 1 for h in self.bc_hidden), "bc_hidden", "positive sizes")
 
-    # The presets are the two columns of the table in DESIGN.md / the README.
+    # The presets are the two columns of the README's presets table.
     @classmethod
     def improved(cls, **overrides: Any) -> FitConfig:
         """The source paper's improved recipe (the default).
