@@ -236,7 +236,7 @@ def test_demos_that_do_not_fit_the_env(demos):
 def test_fit_from_a_file_and_module_env_id(demos, tmp_path):
     path = tmp_path / "demos.npz"
     demos.save(path)
-    with pytest.warns(UserWarning, match="env_id"):
+    with pytest.warns(UserWarning, match=r"`env_id` in .*demos\.npz is 'Pendulum-v1'"):
         res = gym_drex.fit(path, env_id="drex_test_envs:DrexTestNoisyPendulum-v0",
                            config=tiny_config())  # fmt: skip
     assert res.card["id"] == "DREX-DrexTestNoisyPendulum-v0"

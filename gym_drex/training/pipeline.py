@@ -26,6 +26,7 @@ import torch
 
 from gym_drex._format import CARD_FILENAME, MODEL_FILENAME, atomic_dir, space_to_json
 from gym_drex.demos import Demonstrations
+from gym_drex.training._mujoco import mujoco_warnings_once
 from gym_drex.training.bc import train_bc
 from gym_drex.training.config import FitConfig, noise_for_actions, offset_for_env
 from gym_drex.training.export import check_parity, to_onnx
@@ -136,6 +137,7 @@ class _Progress:
             self.bar = None
 
 
+@mujoco_warnings_once()
 def fit(
     demos: Demonstrations | str | os.PathLike,
     *,
@@ -188,7 +190,9 @@ def fit(
         raise FileExistsError(
             f"`out_dir` {str(out_dir)!r} already exists; pass force=True (--force) to replace it"
         )
+    source = "<memory>"
     if not isinstance(demos, Demonstrations):
+        source = str(demos)
         demos = Demonstrations.load(demos)
     env_id = env_id or demos.env_id
     env_kwargs = {**demos.env_kwargs, **(env_kwargs or {})}
@@ -196,7 +200,7 @@ def fit(
     probe = gym.make(env_id, **env_kwargs)
     obs_space, act_space = probe.observation_space, probe.action_space
     try:
-        demos.validate(probe, min_length=1)
+        demos.validate(probe, min_length=1, source=source)
     finally:
         probe.close()
     # The absorbing offset needs rollouts that pass a termination: the card records

@@ -24,6 +24,7 @@ import gymnasium as gym
 import numpy as np
 
 from gym_drex._format import atomic_write
+from gym_drex.training._mujoco import mujoco_warnings_once
 
 __all__ = ["ppo_hyperparams", "resolve_target", "Target", "train_policy", "evaluate_policy"]
 
@@ -278,6 +279,7 @@ def evaluate_policy(
     }
 
 
+@mujoco_warnings_once()
 def train_policy(
     target: Target,
     *,
