@@ -35,6 +35,11 @@ def still_scores(model_dir: str | Path, demos: str | Path | None = None, steps: 
         True
     """
     model_dir = Path(model_dir)
+    if demos is None and not (model_dir / "demos.npz").is_file():
+        raise FileNotFoundError(
+            f"{str(model_dir)!r} holds no demos.npz (a fit's output folder does not keep "
+            f"its demos); pass the demos the model was fitted on with --demos"
+        )
     card = json.loads((model_dir / "card.json").read_text())
     model = RewardModel.load(model_dir)
     demo = Demonstrations.load(demos if demos is not None else model_dir / "demos.npz")
@@ -55,7 +60,10 @@ def main() -> None:
     print("| model | reset pose held | zero actions (steps) | demos | reset pose / demos |")
     print("|---|---:|---:|---:|---:|")
     for m in a.models:
-        s = still_scores(m, a.demos)
+        try:
+            s = still_scores(m, a.demos)
+        except FileNotFoundError as e:
+            p.error(str(e))
         print(f"| {m} | {s['reset_pose']:.3f} | {s['zero_action']:.3f} ({s['zero_action_steps']}) "
               f"| {s['demos']:.3f} | {s['ratio']:.2f} |")
 

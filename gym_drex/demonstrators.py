@@ -323,11 +323,12 @@ def train_demonstrator(
         "stable_baselines3_version": sb3.__version__,
     }
     logger.info(
-        "%s: trained PPO for %d steps in %.0f s%s",
+        "%s: trained PPO for %d of %d steps in %.0f s%s",
         env_id,
         model.num_timesteps,
+        timesteps,
         wall,
-        " (stopped at target)" if stopped else "",
+        " (reached target_return)" if stopped else "",
     )
     return model
 

@@ -96,6 +96,20 @@ def test_still_pose_of_the_bundled_hopper_reward():
         assert ratio == pytest.approx(0.21, abs=0.005)
 
 
+def test_still_pose_of_a_folder_without_demos_asks_for_them(tmp_path):
+    folder = tmp_path / "fit-output"
+    folder.mkdir()
+    for name in ("model.onnx", "card.json"):
+        (folder / name).write_bytes((REPO_ROOT / "models/hopper" / name).read_bytes())
+    env = dict(os.environ, PYTHONPATH=str(REPO_ROOT))
+    proc = subprocess.run(
+        [sys.executable, str(BENCH / "still_pose.py"), str(folder)],
+        cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert "holds no demos.npz" in proc.stderr and "--demos" in proc.stderr
+
+
 def test_ppo_screen_writes_resumes_and_tabulates(tmp_path):
     """One 2048-step PPO round on the bundled Hopper reward: a JSON line with the true
     and learned returns; a rerun skips it; `--table` renders it."""

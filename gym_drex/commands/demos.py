@@ -198,12 +198,7 @@ def _run(args: argparse.Namespace, demonstrators) -> int:  # noqa: ANN001
                 eval_episodes=args.eval_episodes,
                 ppo_kwargs=ppo_kwargs,
             )
-            info = policy.gym_drex_info
-            stop = " (reached --target-return)" if info["stopped_at_target"] else ""
-            say(
-                f"demonstrator: PPO trained {info['timesteps_trained']} of "
-                f"{info['timesteps_budget']} steps in {info['wall_time_s']:.0f} s{stop}"
-            )
+            # The demonstrators module's log (shown unless --quiet) says how long it trained.
             if args.save_policy:
                 demonstrators.save_policy(policy, args.save_policy)
                 say(f"saved the demonstrator policy to {args.save_policy}")
