@@ -502,6 +502,17 @@ def test_report_errors(tmp_path):
         write_report([mixed], grids=[])
 
 
+def test_report_refuses_two_grids_fitting_one_cell_differently(tmp_path):
+    """hopper_still_sb3 is table2_sb3's improved cells with one knob changed: the two
+    cannot share a table row, and neither grid's lines are superseded by the other's."""
+    sb3, still = (GRIDS / "table2_sb3.toml", GRIDS / "hopper_still_sb3.toml")
+    a = _write(tmp_path / "a.jsonl", [_row("Hopper-v5", "oracle", None, 0, 1000.0, grid="s")])
+    with pytest.raises(ValueError, match=r"grids `table2_sb3` and `hopper_still_sb3` both plan "
+                                         r"the cell `Hopper-v5/improved/ou/seed0`"):
+        write_report([a], tmp_path / "rep", grids=[sb3, still])
+    assert write_report([a], tmp_path / "rep", grids=[sb3]).is_file()  # one at a time is fine
+
+
 def test_cli_report(tmp_path, capsys):
     results = _write(tmp_path / "r.jsonl", [
         _row("Pendulum-v1", "oracle", None, 0, -1400.0, grid="tiny", steps=256)])  # fmt: skip

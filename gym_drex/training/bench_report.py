@@ -613,7 +613,20 @@ def write_report(
     # defaults changed since) stay in the results file but are left out of the tables.
     from gym_drex.training.bench import config_matches
 
-    configs = {(c.key, g.timesteps): g.fit_config(c) for g in found for c in g.cells()}
+    configs: dict[tuple[str, int], dict[str, Any]] = {}
+    planned_by: dict[tuple[str, int], str] = {}
+    for g in found:
+        for c in g.cells():
+            key, config = (c.key, g.timesteps), g.fit_config(c)
+            if key in configs and configs[key] != config:
+                # The tables key cells by env/variant/noise/seed/budget: two fits of one
+                # key cannot share a row, and judging one grid's lines by the other's
+                # knobs would list them as superseded.
+                raise ValueError(
+                    f"grids `{planned_by[key]}` and `{g.name}` both plan the cell `{c.key}`, "
+                    "with different fit knobs; report each grid's results file on its own"
+                )
+            configs[key], planned_by[key] = config, g.name
     for r in rows:  # a fitted cell no planned grid has: compare with its preset's defaults
         key = (r["cell"], int(r["timesteps"]))
         if key not in configs and r.get("fit"):
