@@ -355,3 +355,17 @@ def test_absorbing_offset_falls_back_where_ending_an_episode_would_pay():
     assert info["noisier_half_before_termination"] == pytest.approx(-0.1)
     with pytest.warns(UserWarning, match="using offset='floor'"):
         assert pipeline._offset(reward, bank, "tanh", "absorbing", rollouts)["value"] == 1.0
+
+
+def test_fit_without_held_out_rollouts(demos, tmp_path):
+    """``eval_rollouts_per_level=0`` (allowed by FitConfig) skips the held-out check:
+    the report says so with nulls, and the card and report stay strict JSON."""
+    import json
+
+    res = gym_drex.fit(demos, config=tiny_config(eval_rollouts_per_level=0),
+                       out_dir=tmp_path / "m")  # fmt: skip
+    held = res.report["held_out"]
+    assert held["n_trajectories"] == 0
+    for name in ("card.json", "report.json"):
+        json.loads((tmp_path / "m" / name).read_text(),
+                   parse_constant=lambda c: pytest.fail(f"{name} holds {c}"))  # fmt: skip

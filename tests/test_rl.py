@@ -7,7 +7,13 @@ from fit_helpers import pendulum_demos, tiny_config
 
 import gym_drex
 from gym_drex.cli import main
-from gym_drex.training.rl import _safe_policy_kwargs, ppo_hyperparams, resolve_target, train_policy
+from gym_drex.training.rl import (
+    _check_eval_env,
+    _safe_policy_kwargs,
+    ppo_hyperparams,
+    resolve_target,
+    train_policy,
+)
 
 
 @pytest.fixture(scope="module")
@@ -61,6 +67,17 @@ def test_train_policy_record(pendulum_model, tmp_path):
         assert k in rec["versions"]
     with pytest.raises(ValueError, match="`timesteps`"):
         train_policy(resolve_target("Pendulum-v1"), timesteps=0)
+
+
+def test_env_kwargs_the_standard_env_cannot_evaluate_are_refused_before_training():
+    """The policy is scored on the standard env: kwargs that change its observation are
+    refused up front; kwargs that keep the spaces (a cost weight) pass."""
+    wide = resolve_target("HalfCheetah-v5",
+                          env_kwargs={"exclude_current_positions_from_observation": False})
+    with pytest.raises(ValueError, match=r"`env_kwargs` .* change the observation_space of "
+                                         r"HalfCheetah-v5"):
+        train_policy(wide, timesteps=64)
+    _check_eval_env(resolve_target("HalfCheetah-v5", env_kwargs={"ctrl_cost_weight": 0.0}))
 
 
 def test_train_verb(pendulum_model, tmp_path, capsys):

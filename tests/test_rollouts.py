@@ -56,7 +56,10 @@ def test_absorbing_padding_for_envs_without_the_option():
     assert r.ended is None  # padded, not watched: the offset keeps its floor here
 
 
-def test_rollouts_do_not_depend_on_batching_and_are_seeded():
+def test_rollout_seeds_and_noise_do_not_depend_on_batching():
+    """With a policy whose output cannot depend on the batch (all zeros), batching
+    changes nothing; a torch policy may round differently per batch size (see
+    collect_rollouts), which is why n_envs is part of a fit's config."""
     kw = dict(noise="gaussian", horizon=50, fixed_horizon=True, seed=3)
     a = collect_rollouts("Pendulum-v1", zeros(1), [0.1, 0.5, 0.9], **kw)
     b = collect_rollouts("Pendulum-v1", zeros(1), [0.1, 0.5, 0.9], n_envs=2, **kw)
@@ -64,6 +67,7 @@ def test_rollouts_do_not_depend_on_batching_and_are_seeded():
         assert np.array_equal(x.obs, y.obs) and np.array_equal(x.acts, y.acts)
     c = collect_rollouts("Pendulum-v1", zeros(1), [0.1, 0.5, 0.9], **{**kw, "seed": 4})
     assert not np.array_equal(a[1].obs, c[1].obs)
+    assert collect_rollouts("Pendulum-v1", zeros(1), [], **kw) == []
 
 
 def test_more_noise_less_return_for_a_good_policy():

@@ -175,7 +175,12 @@ class FitConfig:
         1e-3, "Validation-loss decrease that counts as an improvement (early stopping)."
     )
     # -- misc
-    n_envs: int = _f(0, "Envs stepped together in a rollout batch (0: all rollouts at once).")
+    n_envs: int = _f(
+        0,
+        "Envs stepped together in a rollout batch (0: all rollouts at once). Part of what "
+        "a fit reproduces: the cloned policy runs on the batch, and another batch size can "
+        "round its actions differently.",
+    )
     torch_threads: int = _f(1, "torch threads during the fit (1 keeps runs reproducible).")
 
     def __post_init__(self) -> None:

@@ -279,6 +279,25 @@ def evaluate_policy(
     }
 
 
+def _check_eval_env(target: Target) -> None:
+    """The policy is scored on the standard ``base_env_id`` (no kwargs): refuse, before
+    any training, kwargs under which the policy could not act in that env."""
+    trained, standard = target.make(), gym.make(target.base_env_id)
+    try:
+        for name in ("observation_space", "action_space"):
+            a, b = getattr(trained, name), getattr(standard, name)
+            if type(a) is not type(b) or gym.spaces.flatdim(a) != gym.spaces.flatdim(b):
+                raise ValueError(
+                    f"`env_kwargs` {target.env_kwargs} change the {name} of "
+                    f"{target.base_env_id} ({a} instead of {b}), but the policy is "
+                    f"evaluated on the standard {target.base_env_id}, without kwargs; "
+                    f"train without them, or register an env with them as its default"
+                )
+    finally:
+        trained.close()
+        standard.close()
+
+
 @mujoco_warnings_once()
 def train_policy(
     target: Target,
@@ -310,6 +329,8 @@ def train_policy(
         raise ValueError(f"`timesteps` should be a positive integer. Received {timesteps}")
     if eval_episodes < 1:
         raise ValueError(f"`eval_episodes` should be at least 1. Received {eval_episodes}")
+    if target.env_kwargs:
+        _check_eval_env(target)
     torch.set_num_threads(1)
     kwargs, info = ppo_hyperparams(target.base_env_id, ppo)
     t0 = time.perf_counter()

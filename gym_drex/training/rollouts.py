@@ -152,7 +152,13 @@ def collect_rollouts(
     """Roll out the greedy policy ``act`` once per entry of ``levels``, with noise.
 
     Rollout ``k`` resets its env with ``seed + k`` and draws its noise from a
-    generator seeded by ``(seed, k)``, so results do not depend on ``n_envs``.
+    generator seeded by ``(seed, k)``, whatever the batching. The greedy actions are
+    computed for the batch's live rollouts at once, and a torch policy's batched
+    matmul can round differently at another batch size (about 1e-7), which a
+    simulator then amplifies. So the same arguments give the same rollouts bit for
+    bit, but another ``n_envs`` (or, with ``fixed_horizon=False``, other rollouts in
+    the batch ending at other steps) can move a rollout. ``n_envs`` is part of
+    :class:`~gym_drex.training.config.FitConfig`, so a fit config reproduces.
 
     Args:
         act: greedy policy on a batch of flat observations ``(N, obs_dim)``.
@@ -168,6 +174,8 @@ def collect_rollouts(
         ([(21, 3), (21, 3)], [20, 20], None)
     """
     n_total = len(levels)
+    if n_total == 0:
+        return []
     batch = n_total if n_envs <= 0 else min(n_envs, n_total)
     envs = [
         make_rollout_env(
