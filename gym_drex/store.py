@@ -453,12 +453,13 @@ def install(
             )
         if source.is_dir():
             folder = _model_root(folder, source)
-        if folder is not staging and env_id is not None:
+        bare = not source.is_dir() and lower.endswith(".onnx")
+        if not bare and env_id is not None:
             raise ValueError(
                 f"`env_id` names the env of a bare .onnx file; {str(source)!r} has a "
                 f"{CARD_FILENAME}, whose `env_id` is used. Received env_id={env_id!r}"
             )
-        if folder is not staging and model_id is not None:
+        if not bare and model_id is not None:
             folder = _renamed_copy(folder, source, model_id, Path(tmp) / "renamed")
         card = _verify(folder, source)
         new_id = card["id"]

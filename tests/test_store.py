@@ -84,11 +84,15 @@ def test_install_bare_onnx(model_store, tmp_path):
     assert gym.make(other.id).spec.id == "DREX-TestBare-v2"
 
 
-@pytest.mark.parametrize("kind", ["folder", "zip"])
+@pytest.mark.parametrize("kind", ["folder", "zip", "flat-zip"])
 def test_install_under_another_id(model_store, src, tmp_path, kind):
     """``--id`` renames a folder or archive on install; the source's card is untouched."""
     before = (src / "card.json").read_bytes()
-    source = src if kind == "folder" else _zip(src, tmp_path / "m.zip")
+    source = {
+        "folder": lambda: src,
+        "zip": lambda: _zip(src, tmp_path / "m.zip"),
+        "flat-zip": lambda: _zip(src, tmp_path / "flat.zip", prefix=""),
+    }[kind]()
     entry = store.install(source, model_id="DREX-TestRenamed-v1")
     model_store.registered.append(entry.id)
     assert entry.id == "DREX-TestRenamed-v1" and entry.path.name == "DREX-TestRenamed-v1"
