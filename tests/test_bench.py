@@ -46,6 +46,13 @@ def test_committed_grids_load():
     assert {c.key for c in still.cells()} == {c.key for c in sb3.cells() if c.variant == "improved"}
     for c in still.cells():
         assert still.fit_config(c) == {**sb3.fit_config(c), "still_pose_level": 0.8}
+    # PPO's horizon: table2_sb3's improved and oracle cells with gamma 0.999.
+    gamma = load_grid(GRIDS / "hopper_gamma_sb3.toml")
+    assert gamma.ppo == "sb3" and gamma.ppo_kwargs == {"gamma": 0.999} and gamma.fit == {}
+    assert {c.key for c in gamma.cells()} == {
+        c.key for c in sb3.cells() if c.variant in ("improved", "oracle")}
+    for c in gamma.cells():
+        assert gamma.fit_config(c) == sb3.fit_config(c)
     # ... and on HalfCheetah, Table 2's improved cells with the same knob.
     hc = load_grid(GRIDS / "halfcheetah_still.toml")
     assert hc.ppo == "zoo" and hc.fit == {"still_pose_level": 0.8}
@@ -206,9 +213,33 @@ def test_a_sb3_grid_trains_with_sb3_settings(tmp_path):
             "seeds = [0]\ntimesteps = 64\neval_episodes = 1\n")  # fmt: skip
     grid, results = load_grid(_grid_file(tmp_path, body)), tmp_path / "r.jsonl"
     (line,) = run_grid(grid, results, workers=1, workdir=tmp_path / "runs")
-    assert line["ppo"] == "sb3"
+    assert line["ppo"] == "sb3" and "ppo_kwargs" not in line  # only where a grid has them
     assert line["train"]["ppo"]["source"].startswith("stable-baselines3 defaults")
     assert done_cells(results, ppo="sb3") == {line["cell"]} and not done_cells(results, ppo="zoo")
+
+
+def test_a_grid_overrides_ppo_arguments(tmp_path):
+    """``[ppo_kwargs]`` replaces single PPO arguments for every cell: the line records
+    them, its fingerprint differs from the same grid without them, and typos fail."""
+    body = ('name = "s"\nenvs = ["Pendulum-v1"]\nvariants = ["oracle"]\nppo = "sb3"\n'
+            "seeds = [0]\ntimesteps = 64\neval_episodes = 1\n")  # fmt: skip
+    plain = load_grid(_grid_file(tmp_path, body))
+    grid = load_grid(_grid_file(tmp_path, body + "[ppo_kwargs]\ngamma = 0.9\nn_epochs = 1\n"))
+    cell = grid.cells()[0]
+    assert grid.ppo_kwargs == {"gamma": 0.9, "n_epochs": 1} and plain.ppo_kwargs == {}
+    assert grid.fingerprint(cell) != plain.fingerprint(cell)
+    (line,) = run_grid(grid, tmp_path / "r.jsonl", workers=1, workdir=tmp_path / "runs")
+    assert line["ppo_kwargs"] == {"gamma": 0.9, "n_epochs": 1}
+    ppo = line["train"]["ppo"]
+    assert ppo["overrides"] == {"gamma": 0.9, "n_epochs": 1}
+    assert ppo["settings"]["gamma"] == 0.9 and ppo["source"].endswith("+ overrides")
+    with pytest.raises(ValueError, match=r"\[ppo_kwargs\] in g.toml.* unknown: \['gama'\]"):
+        load_grid(_grid_file(tmp_path, body + "[ppo_kwargs]\ngama = 0.9\n"))
+    with pytest.raises(ValueError, match=r"mix PPO settings"):
+        write_report([_write(tmp_path / "m.jsonl", [
+            {**_row("Hopper-v5", "oracle", None, 0, 1.0, grid="s"), "ppo": "sb3"},
+            {**_row("Hopper-v5", "oracle", None, 1, 1.0, grid="s"), "ppo": "sb3",
+             "ppo_kwargs": {"gamma": 0.999}}])], grids=[])  # fmt: skip
 
 
 def test_torn_last_line_is_rerun(tiny_run, tmp_path):

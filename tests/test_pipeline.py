@@ -368,4 +368,4 @@ def test_fit_without_held_out_rollouts(demos, tmp_path):
     assert held["n_trajectories"] == 0
     for name in ("card.json", "report.json"):
         json.loads((tmp_path / "m" / name).read_text(),
-                   parse_constant=lambda c: pytest.fail(f"{name} holds {c}"))  # fmt: skip
+                   parse_constant=lambda c, n=name: pytest.fail(f"{n} holds {c}"))  # fmt: skip

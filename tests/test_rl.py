@@ -95,3 +95,17 @@ def test_sb3_defaults_on_request():
     assert kw == {} and "asked for" in info["source"]
     with pytest.raises(ValueError, match="`source`"):
         ppo_hyperparams("HalfCheetah-v5", "tuned")
+
+
+def test_train_verb_ppo_kwargs(tmp_path, capsys):
+    out = tmp_path / "rec.json"
+    assert main(["train", "Pendulum-v1", "--timesteps", "64", "--eval-episodes", "1",
+                 "--ppo", "sb3", "--ppo-kwargs", '{"n_epochs": 1, "gamma": 0.9}',
+                 "-o", str(out)]) == 0  # fmt: skip
+    ppo = json.loads(out.read_text())["ppo"]
+    assert ppo["overrides"] == {"n_epochs": 1, "gamma": 0.9} and ppo["settings"]["gamma"] == 0.9
+    assert "+ overrides" in capsys.readouterr().out
+    assert main(["train", "Pendulum-v1", "--ppo-kwargs", "[1]"]) == 1
+    assert "`--ppo-kwargs` should be a JSON object" in capsys.readouterr().err
+    assert main(["train", "Pendulum-v1", "--ppo-kwargs", '{"gama": 0.9}']) == 1
+    assert "unknown: ['gama']" in capsys.readouterr().err

@@ -39,8 +39,27 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--ppo", choices=("zoo", "sb3"), default="zoo",
         help="PPO settings: the RL Zoo's tuned ones, or SB3 defaults + VecNormalize",
     )  # fmt: skip
+    p.add_argument(
+        "--ppo-kwargs", default=None, metavar="JSON",
+        help='PPO arguments replacing the chosen settings\' ones, e.g. \'{"gamma": 0.999}\'',
+    )  # fmt: skip
     p.add_argument("--progress", action="store_true", help="show SB3's progress bar")
     p.set_defaults(func=run)
+
+
+def _ppo_kwargs(text: str | None) -> dict | None:
+    """``--ppo-kwargs`` parsed: a JSON object, or None when not given."""
+    if text is None:
+        return None
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ValueError(
+            f"`--ppo-kwargs` should be a JSON object: {e}. Received {text!r}"
+        ) from None
+    if not isinstance(value, dict):
+        raise ValueError(f"`--ppo-kwargs` should be a JSON object. Received {text!r}")
+    return value
 
 
 def run(args: argparse.Namespace) -> int:
@@ -61,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     rec = train_policy(target, timesteps=args.timesteps, seed=args.seed,
                        eval_episodes=args.eval_episodes, out=args.out,
                        progress=args.progress, save_policy=args.save_policy,
-                       ppo=args.ppo)  # fmt: skip
+                       ppo=args.ppo, ppo_kwargs=_ppo_kwargs(args.ppo_kwargs))  # fmt: skip
     ev = rec["eval"]
     learned = ev["learned_returns"]
     print(

@@ -115,6 +115,7 @@ class Grid:
     fit: dict[str, Any] = field(default_factory=dict)
     root: str = "."
     ppo: str = "zoo"
+    ppo_kwargs: dict[str, Any] = field(default_factory=dict)
 
     def cells(self) -> list[Cell]:
         """Cells in run order: seed-major, so a stopped grid has every variant's
@@ -164,7 +165,7 @@ class Grid:
     def fingerprint(self, cell: Cell) -> str:
         """A short hash of what a cell's result depends on besides its key and budget:
         the ``[fit]`` table, the evaluation episodes, the PPO settings (when not the
-        zoo's) and the demos file's contents.
+        zoo's), the ``[ppo_kwargs]`` table (when not empty) and the demos file's contents.
 
         Example:
             >>> g = Grid(name="t", envs=["Pendulum-v1"], variants=["oracle"], noise=[],
@@ -177,6 +178,8 @@ class Grid:
         parts: dict[str, Any] = {"fit": self.fit, "eval_episodes": self.eval_episodes}
         if self.ppo != "zoo":  # added later: zoo lines keep the fingerprints they were run with
             parts["ppo"] = self.ppo
+        if self.ppo_kwargs:  # the same: lines without overrides keep theirs
+            parts["ppo_kwargs"] = self.ppo_kwargs
         if cell.variant != "oracle":
             from gym_drex.store import sha256_file
 
@@ -251,7 +254,7 @@ def load_grid(path: str | os.PathLike) -> Grid:
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{path.name} is not valid TOML: {e}") from e
     known = {"name", "envs", "variants", "noise", "seeds", "timesteps", "demos",
-             "eval_episodes", "fit", "ppo"}  # fmt: skip
+             "eval_episodes", "fit", "ppo", "ppo_kwargs"}  # fmt: skip
     unknown = sorted(set(data) - known)
     if unknown:
         raise ValueError(f"unknown key(s) {unknown} in {path.name}; known: {sorted(known)}")
@@ -283,7 +286,7 @@ def load_grid(path: str | os.PathLike) -> Grid:
             or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds)):  # fmt: skip
         raise ValueError(f"`seeds` in {path.name} should be a non-empty list of integers. "
                          f"Received {seeds!r}")  # fmt: skip
-    for key in ("demos", "fit"):
+    for key in ("demos", "fit", "ppo_kwargs"):
         if not isinstance(data.get(key, {}), dict):
             raise ValueError(f"`{key}` in {path.name} should be a table ([{key}])")
     ppo = data.get("ppo", "zoo")
@@ -302,7 +305,12 @@ def load_grid(path: str | os.PathLike) -> Grid:
         fit=dict(data.get("fit", {})),
         root=str(path.parent.resolve()),
         ppo=ppo,
+        ppo_kwargs=dict(data.get("ppo_kwargs", {})),
     )
+    if grid.ppo_kwargs:
+        from gym_drex.training.rl import check_ppo_overrides
+
+        check_ppo_overrides(grid.ppo_kwargs, f"[ppo_kwargs] in {path.name}")
     fitted = [v for v in variants if v != "oracle"]
     if fitted:
         from gym_drex.training.config import FitConfig
@@ -448,7 +456,8 @@ def run_cell(cell: Cell, grid: Grid, workdir: str) -> dict[str, Any]:
                     "config": r["config"]}  # fmt: skip
         target = Target(cell.env_id, str(out), cell.env_id, {})
     record = train_policy(target, timesteps=grid.timesteps, seed=cell.seed,
-                          eval_episodes=grid.eval_episodes, ppo=grid.ppo)  # fmt: skip
+                          eval_episodes=grid.eval_episodes, ppo=grid.ppo,
+                          ppo_kwargs=grid.ppo_kwargs or None)  # fmt: skip
     return {
         "cell": cell.key,
         "grid": grid.name,
@@ -458,6 +467,7 @@ def run_cell(cell: Cell, grid: Grid, workdir: str) -> dict[str, Any]:
         "seed": cell.seed,
         "timesteps": grid.timesteps,
         "ppo": grid.ppo,
+        **({"ppo_kwargs": grid.ppo_kwargs} if grid.ppo_kwargs else {}),
         "fingerprint": grid.fingerprint(cell),
         "fit": fit_info,
         "train": record,

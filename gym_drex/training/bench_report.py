@@ -587,7 +587,9 @@ def write_report(
         if not p.is_file():
             raise FileNotFoundError(f"results file not found: {p}")
     rows = _read_rows(paths)
-    settings = sorted({str(r.get("ppo", "zoo")) for r in rows})
+    settings = sorted({str(r.get("ppo", "zoo"))
+                       + (f" {json.dumps(r['ppo_kwargs'], sort_keys=True)}"
+                          if r.get("ppo_kwargs") else "") for r in rows})  # fmt: skip
     if len(settings) > 1:  # the tables key cells by env/variant/noise/seed/budget only
         raise ValueError(f"the results mix PPO settings ({', '.join(settings)}); "
                          "report each grid's results file on its own")  # fmt: skip

@@ -68,14 +68,17 @@ def _safe_policy_kwargs(text: str) -> dict[str, Any]:
 
 
 def ppo_hyperparams(
-    env_id: str, source: str = "zoo"
+    env_id: str, source: str = "zoo", overrides: dict[str, Any] | None = None
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """PPO keyword arguments for ``env_id`` and a JSON description of where they came from.
 
     ``source="sb3"`` asks for SB3's defaults plus VecNormalize whatever the zoo has.
+    ``overrides`` (``{"gamma": 0.999}``) replace single PPO arguments on top of either;
+    they are numbers, strings or booleans, and must be arguments of
+    ``stable_baselines3.PPO``. VecNormalize's reward discount follows ``gamma``.
     Returns ``(ppo_kwargs, info)``: ``ppo_kwargs`` go to ``stable_baselines3.PPO``;
     ``info`` has ``source``, ``zoo_key``, ``normalize`` (VecNormalize kwargs or None),
-    ``n_envs`` and the settings as JSON.
+    ``n_envs``, the settings as JSON and, when given, ``overrides``.
 
     Example:
         >>> kw, info = ppo_hyperparams("HalfCheetah-v5")
@@ -83,11 +86,62 @@ def ppo_hyperparams(
         ('HalfCheetah-v4', 512, {'norm_obs': True, 'norm_reward': True})
         >>> ppo_hyperparams("Pendulum-v1")[1]["source"].startswith("rl-zoo3")
         True
+        >>> kw, info = ppo_hyperparams("Hopper-v5", "sb3", {"gamma": 0.999})
+        >>> kw, info["source"]
+        ({'gamma': 0.999}, 'stable-baselines3 defaults + VecNormalize (asked for) + overrides')
     """
-    import yaml
-
     if source not in ("zoo", "sb3"):
         raise ValueError(f"`source` should be 'zoo' or 'sb3'. Received {source!r}")
+    overrides = check_ppo_overrides(overrides)
+    kwargs, info = _base_hyperparams(env_id, source)
+    if overrides:
+        kwargs.update(overrides)
+        info["settings"] = {**info["settings"], **overrides}
+        info["overrides"] = dict(overrides)
+        info["source"] += " + overrides"
+    return kwargs, info
+
+
+# PPO arguments that are not hyperparameters: set by train_policy, or not JSON.
+_NOT_OVERRIDABLE = {"self", "policy", "env", "seed", "device", "verbose", "tensorboard_log",
+                    "_init_setup_model", "policy_kwargs", "rollout_buffer_class",
+                    "rollout_buffer_kwargs"}  # fmt: skip
+
+
+def check_ppo_overrides(overrides: Any, name: str = "overrides") -> dict[str, Any]:
+    """``overrides`` checked as PPO hyperparameter overrides (see :func:`ppo_hyperparams`).
+
+    Example:
+        >>> check_ppo_overrides({"gamma": 0.999, "n_epochs": 20})
+        {'gamma': 0.999, 'n_epochs': 20}
+        >>> check_ppo_overrides({"gama": 0.999})
+        Traceback (most recent call last):
+        ...
+        ValueError: `overrides` should name arguments of stable_baselines3.PPO; unknown: ['gama']
+    """
+    import inspect
+
+    from stable_baselines3 import PPO
+
+    if overrides is None:
+        return {}
+    if not isinstance(overrides, dict):
+        raise ValueError(f"`{name}` should be a table of PPO arguments. Received {overrides!r}")
+    allowed = set(inspect.signature(PPO.__init__).parameters) - _NOT_OVERRIDABLE
+    unknown = sorted(k for k in overrides if k not in allowed)
+    if unknown:
+        raise ValueError(f"`{name}` should name arguments of stable_baselines3.PPO; "
+                         f"unknown: {unknown}")  # fmt: skip
+    for k, v in overrides.items():
+        if not isinstance(v, (int, float, str, bool)):
+            raise ValueError(f"`{name}` values should be numbers, strings or booleans; "
+                             f"{k} is {v!r}")  # fmt: skip
+    return dict(overrides)
+
+
+def _base_hyperparams(env_id: str, source: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    import yaml
+
     key = _zoo_key(env_id)
     if source == "sb3":
         info = {"source": "stable-baselines3 defaults + VecNormalize (asked for)",
@@ -309,8 +363,13 @@ def train_policy(
     progress: bool = False,
     save_policy: str | os.PathLike | None = None,
     ppo: str = "zoo",
+    ppo_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Train SB3 PPO on ``target`` and evaluate it on the true reward.
+
+    ``ppo`` picks the settings (``"zoo"`` or ``"sb3"``) and ``ppo_kwargs`` overrides
+    single PPO arguments on top (see :func:`ppo_hyperparams`); the record's ``ppo``
+    entry has what ran.
 
     Returns the JSON record (also written atomically to ``out`` when given): config,
     PPO settings and their source, true and learned returns, timings, versions.
@@ -332,7 +391,7 @@ def train_policy(
     if target.env_kwargs:
         _check_eval_env(target)
     torch.set_num_threads(1)
-    kwargs, info = ppo_hyperparams(target.base_env_id, ppo)
+    kwargs, info = ppo_hyperparams(target.base_env_id, ppo, ppo_kwargs)
     t0 = time.perf_counter()
     venv = make_vec_env(target.make, n_envs=info["n_envs"], seed=seed)
     if info["normalize"]:
