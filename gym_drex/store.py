@@ -456,8 +456,8 @@ def install(
         bare = not source.is_dir() and lower.endswith(".onnx")
         if not bare and env_id is not None:
             raise ValueError(
-                f"`env_id` names the env of a bare .onnx file; {str(source)!r} has a "
-                f"{CARD_FILENAME}, whose `env_id` is used. Received env_id={env_id!r}"
+                f"`env_id` (--env) names the env of a bare .onnx file; {str(source)!r} has "
+                f"a {CARD_FILENAME}, whose `env_id` is used. Received env_id={env_id!r}"
             )
         if not bare and model_id is not None:
             folder = _renamed_copy(folder, source, model_id, Path(tmp) / "renamed")
@@ -499,14 +499,24 @@ def install(
 
 def _renamed_copy(folder: Path, source: Path, model_id: str, dest: Path) -> Path:
     """A copy of model ``folder`` at ``dest`` whose card's ``id`` is ``model_id``."""
-    if not isinstance(model_id, str) or not model_id:
-        raise ValueError(f"`model_id` should be an id like 'DREX-MyEnv-v0'. Received {model_id!r}")
+    import gymnasium as gym
+    from gymnasium.envs.registration import parse_env_id
+
+    try:
+        ns, _, version = parse_env_id(model_id) if isinstance(model_id, str) else (1, 0, None)
+    except gym.error.Error:
+        ns, version = None, None
+    if not model_id or ns is not None or version is None:
+        raise ValueError(
+            f"`model_id` (--id) should look like 'DREX-<Env>-v<k>', with a version and no "
+            f"namespace. Received {model_id!r}"
+        )
     card_path = folder / CARD_FILENAME
     if not card_path.is_file():
         raise FileNotFoundError(
             f"`source` {str(source)!r} should hold {CARD_FILENAME} next to {MODEL_FILENAME}"
         )
-    shutil.copytree(folder, dest, symlinks=True)
+    shutil.copytree(folder, dest, symlinks=True, ignore=shutil.ignore_patterns(".*"))
     try:
         card = json.loads(card_path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as e:

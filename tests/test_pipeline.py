@@ -369,3 +369,19 @@ def test_fit_without_held_out_rollouts(demos, tmp_path):
     for name in ("card.json", "report.json"):
         json.loads((tmp_path / "m" / name).read_text(),
                    parse_constant=lambda c, n=name: pytest.fail(f"{n} holds {c}"))  # fmt: skip
+
+
+def test_fit_routes_mujoco_warnings(demos, monkeypatch):
+    """Inside a fit, MuJoCo's C warnings go through Python's warnings (see _mujoco)."""
+    import mujoco
+
+    seen = []
+    real = pipeline.collect_rollouts
+
+    def spy(*a, **kw):
+        seen.append(mujoco.get_mju_user_warning())
+        return real(*a, **kw)
+
+    monkeypatch.setattr(pipeline, "collect_rollouts", spy)
+    gym_drex.fit(demos, config=tiny_config())
+    assert seen and all(h is not None for h in seen) and mujoco.get_mju_user_warning() is None

@@ -69,12 +69,73 @@ def test_train_policy_record(pendulum_model, tmp_path):
         train_policy(resolve_target("Pendulum-v1"), timesteps=0)
 
 
+def test_a_registered_model_whose_card_widens_the_obs_is_refused(model_store):
+    """The card's env_kwargs reach a DREX id through its registration, not through
+    Target.env_kwargs: the check still sees them."""
+    model_store.add("wide", model_id="DREX-TestWide-v0", obs_dim=18,
+                    env_kwargs={"exclude_current_positions_from_observation": False})
+    model_store.register()
+    with pytest.raises(ValueError, match=r"exclude_current_positions_from_observation.*"
+                                         r"evaluated on the standard HalfCheetah-v5"):
+        train_policy(resolve_target("DREX-TestWide-v0"), timesteps=64)
+
+
+def test_ppo_overrides_are_plain_ppo_arguments():
+    from gym_drex.training.rl import check_ppo_overrides
+
+    assert check_ppo_overrides({"target_kl": None, "normalize_advantage": False}) == {
+        "target_kl": None, "normalize_advantage": False}
+    with pytest.raises(ValueError, match=r"cannot set \['seed'\]: train_policy sets them"):
+        check_ppo_overrides({"seed": 3})
+    with pytest.raises(ValueError, match=r"constants, not the zoo's 'lin_...' schedules.*"
+                                         r"learning_rate is 'lin_1e-3'"):
+        check_ppo_overrides({"learning_rate": "lin_1e-3"})
+    with pytest.raises(ValueError, match=r"gamma is nan"):
+        check_ppo_overrides({"gamma": float("nan")})
+    with pytest.raises(ValueError, match=r"unknown: \['gama'\]; allowed: \[.*'gamma'"):
+        check_ppo_overrides({"gama": 0.9})
+
+
+def test_vecnormalize_discounts_with_the_overridden_gamma(monkeypatch):
+    import stable_baselines3.common.vec_env as vec_env
+
+    seen = {}
+
+    class Spy(vec_env.VecNormalize):  # a subclass: SB3 checks isinstance against it
+        def __init__(self, venv, **kw):
+            seen.update(kw)
+            super().__init__(venv, **kw)
+
+    monkeypatch.setattr(vec_env, "VecNormalize", Spy)
+    rec = train_policy(resolve_target("Pendulum-v1"), timesteps=64, eval_episodes=1,
+                       ppo="sb3", ppo_kwargs={"gamma": 0.9})  # fmt: skip
+    assert seen["gamma"] == 0.9 and rec["ppo"]["overrides"] == {"gamma": 0.9}
+
+
+def test_train_policy_routes_mujoco_warnings(monkeypatch):
+    import mujoco
+
+    from gym_drex.training import rl
+
+    seen = []
+
+    def spy(*a, **kw):
+        seen.append(mujoco.get_mju_user_warning())
+        raise KeyboardInterrupt  # stop before any training
+
+    monkeypatch.setattr(rl, "ppo_hyperparams", spy)
+    with pytest.raises(KeyboardInterrupt):
+        train_policy(resolve_target("Pendulum-v1"), timesteps=64)
+    assert seen[0] is not None and mujoco.get_mju_user_warning() is None
+
+
 def test_env_kwargs_the_standard_env_cannot_evaluate_are_refused_before_training():
     """The policy is scored on the standard env: kwargs that change its observation are
     refused up front; kwargs that keep the spaces (a cost weight) pass."""
     wide = resolve_target("HalfCheetah-v5",
                           env_kwargs={"exclude_current_positions_from_observation": False})
-    with pytest.raises(ValueError, match=r"`env_kwargs` .* change the observation_space of "
+    with pytest.raises(ValueError, match=r"`env_kwargs` .* make the observation_space of the "
+                                         r"env PPO trains in .* evaluated on the standard "
                                          r"HalfCheetah-v5"):
         train_policy(wide, timesteps=64)
     _check_eval_env(resolve_target("HalfCheetah-v5", env_kwargs={"ctrl_cost_weight": 0.0}))

@@ -100,9 +100,10 @@ def test_install_under_another_id(model_store, src, tmp_path, kind):
     assert (src / "card.json").read_bytes() == before
     assert [e.id for e in store.find_models("user")] == ["DREX-TestRenamed-v1"]
     assert gym.make("DREX-TestRenamed-v1").spec.id == "DREX-TestRenamed-v1"
-    with pytest.raises(ValueError, match=r"`id` in card.json should look like"):
+    with pytest.raises(ValueError, match=r"`model_id` \(--id\) should look like .* "
+                                         r"Received 'not-an-id'"):
         store.install(src, model_id="not-an-id")
-    with pytest.raises(ValueError, match=r"`env_id` names the env of a bare .onnx"):
+    with pytest.raises(ValueError, match=r"`env_id` \(--env\) names the env of a bare .onnx"):
         store.install(src, env_id="Hopper-v5")
 
 

@@ -14,7 +14,9 @@ Importing this package (and :mod:`~gym_drex.training.config`) loads no torch, so
 ``gym-drex fit --help`` stays fast.
 """
 
-__all__ = ["require_torch"]
+from gym_drex.training._mujoco import MujocoWarning
+
+__all__ = ["MujocoWarning", "require_torch"]
 
 
 def require_torch() -> None:

@@ -4,7 +4,8 @@ MuJoCo prints its warnings straight to stderr, once per model load. With mujoco 
 every HalfCheetah env that Gymnasium builds prints a deprecation notice (its XML uses
 ``settotalmass``), and a fit builds 140 of them, which buries the fit's own summary.
 Routed through :mod:`warnings`, each distinct message shows once, and it can be
-filtered like any other (``warnings.filterwarnings("ignore", category=MujocoWarning)``).
+filtered like any other: ``warnings.filterwarnings("ignore",
+category=gym_drex.training.MujocoWarning)``.
 """
 
 from __future__ import annotations

@@ -482,6 +482,15 @@ def _superseded(rows: list[dict[str, Any]], configs: dict, lines: list[str]) -> 
     lines.append("")
 
 
+def _fingerprint(grid: Any, cell: Any) -> str | None:
+    """The cell's fingerprint, or None where its demos file is not on this machine (a
+    report can be rendered from results alone)."""
+    try:
+        return grid.fingerprint(cell)
+    except OSError:
+        return None
+
+
 def _preset_config(row: dict[str, Any]) -> dict[str, Any] | None:
     """The fit config the row's cell gets from its preset today (no ``[fit]`` table), or
     None where that cannot be worked out (an unknown variant, noise or env)."""
@@ -617,18 +626,20 @@ def write_report(
 
     configs: dict[tuple[str, int], dict[str, Any]] = {}
     planned_by: dict[tuple[str, int], str] = {}
+    prints: dict[tuple[str, int], str] = {}
     for g in found:
         for c in g.cells():
-            key, config = (c.key, g.timesteps), g.fit_config(c)
-            if key in configs and configs[key] != config:
-                # The tables key cells by env/variant/noise/seed/budget: two fits of one
+            key, config, fp = (c.key, g.timesteps), g.fit_config(c), _fingerprint(g, c)
+            if key in configs and (configs[key], prints[key]) != (config, fp):
+                # The tables key cells by env/variant/noise/seed/budget: two runs of one
                 # key cannot share a row, and judging one grid's lines by the other's
                 # knobs would list them as superseded.
                 raise ValueError(
                     f"grids `{planned_by[key]}` and `{g.name}` both plan the cell `{c.key}`, "
-                    "with different fit knobs; report each grid's results file on its own"
+                    "with different fit knobs, demos or evaluation; report each grid's "
+                    "results file on its own"
                 )
-            configs[key], planned_by[key] = config, g.name
+            configs[key], planned_by[key], prints[key] = config, g.name, fp
     for r in rows:  # a fitted cell no planned grid has: compare with its preset's defaults
         key = (r["cell"], int(r["timesteps"]))
         if key not in configs and r.get("fit"):

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import ast
 import json
+import math
 import os
 import platform
 import re
@@ -117,7 +118,7 @@ def check_ppo_overrides(overrides: Any, name: str = "overrides") -> dict[str, An
         >>> check_ppo_overrides({"gama": 0.999})
         Traceback (most recent call last):
         ...
-        ValueError: `overrides` should name arguments of stable_baselines3.PPO; unknown: ['gama']
+        ValueError: `overrides` should name arguments of stable_baselines3.PPO; unknown: ...
     """
     import inspect
 
@@ -127,14 +128,22 @@ def check_ppo_overrides(overrides: Any, name: str = "overrides") -> dict[str, An
         return {}
     if not isinstance(overrides, dict):
         raise ValueError(f"`{name}` should be a table of PPO arguments. Received {overrides!r}")
-    allowed = set(inspect.signature(PPO.__init__).parameters) - _NOT_OVERRIDABLE
-    unknown = sorted(k for k in overrides if k not in allowed)
+    params = set(inspect.signature(PPO.__init__).parameters)
+    allowed = params - _NOT_OVERRIDABLE
+    fixed = sorted(k for k in overrides if k in params and k not in allowed)
+    if fixed:
+        raise ValueError(f"`{name}` cannot set {fixed}: train_policy sets them (the seed "
+                         f"with --seed / seed=), or they are not plain values")  # fmt: skip
+    unknown = sorted(k for k in overrides if k not in params)
     if unknown:
         raise ValueError(f"`{name}` should name arguments of stable_baselines3.PPO; "
-                         f"unknown: {unknown}")  # fmt: skip
+                         f"unknown: {unknown}; allowed: {sorted(allowed)}")  # fmt: skip
     for k, v in overrides.items():
-        if not isinstance(v, (int, float, str, bool)):
-            raise ValueError(f"`{name}` values should be numbers, strings or booleans; "
+        ok = v is None or isinstance(v, (bool, int)) or (
+            isinstance(v, float) and math.isfinite(v))
+        if not ok:
+            raise ValueError(f"`{name}` values should be finite numbers, booleans or null "
+                             f"(constants, not the zoo's 'lin_...' schedules); "
                              f"{k} is {v!r}")  # fmt: skip
     return dict(overrides)
 
@@ -335,17 +344,23 @@ def evaluate_policy(
 
 def _check_eval_env(target: Target) -> None:
     """The policy is scored on the standard ``base_env_id`` (no kwargs): refuse, before
-    any training, kwargs under which the policy could not act in that env."""
+    any training, an env (its kwargs, a model card's included) whose observation or
+    action space differs from that env's, since the policy could not act there."""
+    kwargs = dict(target.env_kwargs)
+    if target.registered:  # the card's kwargs are in the registered spec
+        spec_kwargs = gym.spec(target.train_env_id).kwargs
+        extra = {k: v for k, v in spec_kwargs.items() if k not in ("base_env_id", "reward_model")}
+        kwargs = {**extra, **kwargs}
     trained, standard = target.make(), gym.make(target.base_env_id)
     try:
         for name in ("observation_space", "action_space"):
             a, b = getattr(trained, name), getattr(standard, name)
             if type(a) is not type(b) or gym.spaces.flatdim(a) != gym.spaces.flatdim(b):
                 raise ValueError(
-                    f"`env_kwargs` {target.env_kwargs} change the {name} of "
-                    f"{target.base_env_id} ({a} instead of {b}), but the policy is "
-                    f"evaluated on the standard {target.base_env_id}, without kwargs; "
-                    f"train without them, or register an env with them as its default"
+                    f"`env_kwargs` {kwargs} (the model card's and the ones passed) make the "
+                    f"{name} of the env PPO trains in {a}, but the policy is evaluated on the "
+                    f"standard {target.base_env_id}, whose {name} is {b}; pass kwargs that "
+                    f"keep the spaces, or refit the model without them"
                 )
     finally:
         trained.close()
@@ -388,8 +403,7 @@ def train_policy(
         raise ValueError(f"`timesteps` should be a positive integer. Received {timesteps}")
     if eval_episodes < 1:
         raise ValueError(f"`eval_episodes` should be at least 1. Received {eval_episodes}")
-    if target.env_kwargs:
-        _check_eval_env(target)
+    _check_eval_env(target)
     torch.set_num_threads(1)
     kwargs, info = ppo_hyperparams(target.base_env_id, ppo, ppo_kwargs)
     t0 = time.perf_counter()
