@@ -151,16 +151,22 @@ def parse_env_kwargs(text: str | None) -> dict[str, Any]:
         >>> parse_env_kwargs('{"terminate_when_unhealthy": false}')
         {'terminate_when_unhealthy': False}
     """
-    if text is None:
-        return {}
+    return {} if text is None else parse_json_object(text, "--env-kwargs")
+
+
+def parse_json_object(text: str, flag: str) -> dict[str, Any]:
+    """Parse the JSON object given to the command-line flag ``flag``.
+
+    Example:
+        >>> parse_json_object('{"gamma": 0.999}', "--ppo-kwargs")
+        {'gamma': 0.999}
+    """
     try:
         value = json.loads(text)
     except json.JSONDecodeError as e:
-        raise ValueError(
-            f"`--env-kwargs` should be a JSON object. Received {text!r} ({e})"
-        ) from None
+        raise ValueError(f"`{flag}` should be a JSON object. Received {text!r} ({e})") from None
     if not isinstance(value, dict):
-        raise ValueError(f"`--env-kwargs` should be a JSON object. Received {text!r}")
+        raise ValueError(f"`{flag}` should be a JSON object. Received {text!r}")
     return value
 
 

@@ -47,28 +47,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _ppo_kwargs(text: str | None) -> dict | None:
-    """``--ppo-kwargs`` parsed: a JSON object, or None when not given."""
-    if text is None:
-        return None
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise ValueError(
-            f"`--ppo-kwargs` should be a JSON object: {e}. Received {text!r}"
-        ) from None
-    if not isinstance(value, dict):
-        raise ValueError(f"`--ppo-kwargs` should be a JSON object. Received {text!r}")
-    return value
-
-
 def run(args: argparse.Namespace) -> int:
     """Run ``gym-drex train``.
 
     Example:
         >>> run(args)  # doctest: +SKIP
     """
-    from gym_drex.commands.fit import import_env_modules, parse_env_kwargs
+    from gym_drex.commands.fit import import_env_modules, parse_env_kwargs, parse_json_object
 
     import_env_modules(args.env_module)
     from gym_drex.training import require_torch
@@ -80,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
     rec = train_policy(target, timesteps=args.timesteps, seed=args.seed,
                        eval_episodes=args.eval_episodes, out=args.out,
                        progress=args.progress, save_policy=args.save_policy,
-                       ppo=args.ppo, ppo_kwargs=_ppo_kwargs(args.ppo_kwargs))  # fmt: skip
+                       ppo=args.ppo, ppo_kwargs=None if args.ppo_kwargs is None
+                       else parse_json_object(args.ppo_kwargs, "--ppo-kwargs"))  # fmt: skip
     ev = rec["eval"]
     learned = ev["learned_returns"]
     print(
