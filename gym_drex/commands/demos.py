@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import logging
 import sys
 from pathlib import Path
@@ -120,18 +119,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     return p
 
 
-def _json_arg(text: str | None, flag: str) -> dict:
-    if text is None:
-        return {}
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"`{flag}` should be a JSON object. Received {text!r} ({e})") from None
-    if not isinstance(value, dict):
-        raise ValueError(f"`{flag}` should be a JSON object. Received {text!r}")
-    return value
-
-
 def _check_free(path: str, flag: str, force: bool) -> None:
     if Path(path).exists() and not force:
         raise FileExistsError(f"`{flag}` {path!r} already exists; pass --force to overwrite it")
@@ -173,8 +160,10 @@ def _run(args: argparse.Namespace, demonstrators) -> int:  # noqa: ANN001
     _check_free(args.output, "--output", args.force)
     if args.save_policy:
         _check_free(args.save_policy, "--save-policy", args.force)
-    env_kwargs = _json_arg(args.env_kwargs, "--env-kwargs")
-    ppo_kwargs = _json_arg(args.ppo_kwargs, "--ppo-kwargs")
+    from gym_drex.commands.fit import parse_json_object
+
+    env_kwargs = parse_json_object(args.env_kwargs, "--env-kwargs")
+    ppo_kwargs = parse_json_object(args.ppo_kwargs, "--ppo-kwargs")
     for module in args.env_module:
         importlib.import_module(module)
     obs_dtype = _DTYPES[args.obs_dtype]

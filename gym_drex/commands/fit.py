@@ -151,16 +151,18 @@ def parse_env_kwargs(text: str | None) -> dict[str, Any]:
         >>> parse_env_kwargs('{"terminate_when_unhealthy": false}')
         {'terminate_when_unhealthy': False}
     """
-    return {} if text is None else parse_json_object(text, "--env-kwargs")
+    return parse_json_object(text, "--env-kwargs")
 
 
-def parse_json_object(text: str, flag: str) -> dict[str, Any]:
-    """Parse the JSON object given to the command-line flag ``flag``.
+def parse_json_object(text: str | None, flag: str) -> dict[str, Any]:
+    """Parse the JSON object given to the command-line flag ``flag`` ({} when not given).
 
     Example:
-        >>> parse_json_object('{"gamma": 0.999}', "--ppo-kwargs")
-        {'gamma': 0.999}
+        >>> parse_json_object('{"gamma": 0.999}', "--ppo-kwargs"), parse_json_object(None, "-x")
+        ({'gamma': 0.999}, {})
     """
+    if text is None:
+        return {}
     try:
         value = json.loads(text)
     except json.JSONDecodeError as e:

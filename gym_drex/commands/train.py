@@ -65,8 +65,8 @@ def run(args: argparse.Namespace) -> int:
     rec = train_policy(target, timesteps=args.timesteps, seed=args.seed,
                        eval_episodes=args.eval_episodes, out=args.out,
                        progress=args.progress, save_policy=args.save_policy,
-                       ppo=args.ppo, ppo_kwargs=None if args.ppo_kwargs is None
-                       else parse_json_object(args.ppo_kwargs, "--ppo-kwargs"))  # fmt: skip
+                       ppo=args.ppo,
+                       ppo_kwargs=parse_json_object(args.ppo_kwargs, "--ppo-kwargs"))  # fmt: skip
     ev = rec["eval"]
     learned = ev["learned_returns"]
     print(

@@ -457,7 +457,7 @@ def run_cell(cell: Cell, grid: Grid, workdir: str) -> dict[str, Any]:
         target = Target(cell.env_id, str(out), cell.env_id, {})
     record = train_policy(target, timesteps=grid.timesteps, seed=cell.seed,
                           eval_episodes=grid.eval_episodes, ppo=grid.ppo,
-                          ppo_kwargs=grid.ppo_kwargs or None)  # fmt: skip
+                          ppo_kwargs=grid.ppo_kwargs)  # fmt: skip
     return {
         "cell": cell.key,
         "grid": grid.name,

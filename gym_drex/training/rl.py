@@ -75,8 +75,9 @@ def ppo_hyperparams(
 
     ``source="sb3"`` asks for SB3's defaults plus VecNormalize whatever the zoo has.
     ``overrides`` (``{"gamma": 0.999}``) replace single PPO arguments on top of either;
-    they are numbers, strings or booleans, and must be arguments of
-    ``stable_baselines3.PPO``. VecNormalize's reward discount follows ``gamma``.
+    they are constants (finite numbers, booleans or None) and must be hyperparameters
+    of ``stable_baselines3.PPO`` (see :func:`check_ppo_overrides`). VecNormalize's
+    reward discount follows ``gamma``.
     Returns ``(ppo_kwargs, info)``: ``ppo_kwargs`` go to ``stable_baselines3.PPO``;
     ``info`` has ``source``, ``zoo_key``, ``normalize`` (VecNormalize kwargs or None),
     ``n_envs``, the settings as JSON and, when given, ``overrides``.
