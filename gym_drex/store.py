@@ -339,10 +339,25 @@ def _default_id(env_id: str) -> str:
     return f"DREX-{name}-v0"
 
 
+def _check_id(model_id: Any, what: str) -> None:
+    """Raise unless ``model_id`` is a versioned Gymnasium id without a namespace."""
+    import gymnasium as gym
+    from gymnasium.envs.registration import parse_env_id
+
+    try:
+        ns, _, version = parse_env_id(model_id) if isinstance(model_id, str) else (1, 0, None)
+    except gym.error.Error as e:
+        raise ValueError(f"{what} should be a Gymnasium id: {e}") from None
+    if not model_id or ns is not None or version is None:
+        raise ValueError(
+            f"{what} should look like 'DREX-<Env>-v<k>', with a version and no namespace. "
+            f"Received {model_id!r}"
+        )
+
+
 def _verify(folder: Path, source: Path) -> dict:
     """Check the card, the sha256, that the model loads and that its env fits it."""
     import gymnasium as gym
-    from gymnasium.envs.registration import parse_env_id
 
     from gym_drex.reward_model import RewardModel
 
@@ -356,15 +371,7 @@ def _verify(folder: Path, source: Path) -> dict:
     if entry is None:
         raise ValueError(f"{CARD_FILENAME} of {str(source)!r} is unreadable (see the warning)")
     card = entry.card
-    try:
-        ns, _, version = parse_env_id(entry.id)
-    except gym.error.Error as e:
-        raise ValueError(f"`id` in {CARD_FILENAME} should be a Gymnasium id: {e}") from None
-    if version is None or ns is not None:
-        raise ValueError(
-            f"`id` in {CARD_FILENAME} should look like 'DREX-<Env>-v<k>', with a version and "
-            f"no namespace. Received {entry.id!r}"
-        )
+    _check_id(entry.id, f"`id` in {CARD_FILENAME}")
     want = card.get("sha256")
     if not isinstance(want, str) or len(want) != 64:
         raise ValueError(
@@ -499,18 +506,7 @@ def install(
 
 def _renamed_copy(folder: Path, source: Path, model_id: str, dest: Path) -> Path:
     """A copy of model ``folder`` at ``dest`` whose card's ``id`` is ``model_id``."""
-    import gymnasium as gym
-    from gymnasium.envs.registration import parse_env_id
-
-    try:
-        ns, _, version = parse_env_id(model_id) if isinstance(model_id, str) else (1, 0, None)
-    except gym.error.Error:
-        ns, version = None, None
-    if not model_id or ns is not None or version is None:
-        raise ValueError(
-            f"`model_id` (--id) should look like 'DREX-<Env>-v<k>', with a version and no "
-            f"namespace. Received {model_id!r}"
-        )
+    _check_id(model_id, "`model_id` (--id)")
     card_path = folder / CARD_FILENAME
     if not card_path.is_file():
         raise FileNotFoundError(
