@@ -447,6 +447,25 @@ def test_report_all_variants(tmp_path):
     assert "/oracle/" not in fid  # nothing was fitted for the oracle
 
 
+@pytest.mark.parametrize(
+    "improved, verdict",
+    [
+        # mean 902 (std 158) against the baseline's 1000 (std 316): a tie, lower std
+        ([702, 802, 902, 1002, 1102], "met: a lower mean, but a tie (the gap, 98, is within "
+                                      "the baseline's std across seeds, 316) with a lower std (158)"),
+        # mean 600: the gap (400) is more than the baseline's std
+        ([400, 500, 600, 700, 800], "**not met**"),
+    ],
+)
+def test_report_improved_against_baseline_verdict(tmp_path, improved, verdict):
+    """The goal: improved beats the baseline on the mean, or ties it with lower variance."""
+    hc = "HalfCheetah-v5"
+    rows = [_row(hc, "improved", "ou", s, v) for s, v in enumerate(improved)]
+    rows += [_row(hc, "drex", "epsilon", s, 600 + 200 * s) for s in range(5)]
+    text = write_report([_write(tmp_path / "table2.jsonl", rows)]).read_text()
+    assert f"- improved {sum(improved) // len(improved)} vs baseline 1000 on the mean: {verdict}" in text
+
+
 def test_report_missing_variants_are_shown(tmp_path):
     """Hopper has two improved seeds and nothing else: every other planned variant is
     shown with n = 0, the short one with its n of planned, and the missing cells listed."""
@@ -467,6 +486,8 @@ def test_report_missing_variants_are_shown(tmp_path):
     assert _table_row(hopper, "oracle (true reward)")[1] == "n = 0 of 5 (not run)"
     assert _table_row(hopper, "baseline D-REX")[7:10] == ["2072", "3023", "1574"]
     assert "improved vs baseline: not decidable yet" in hopper
+    # table2.toml plans the improved preset at its own noise only: no Table 3 table.
+    assert "No cell here uses another noise type" in _section(text, "## 2. Table 3")
     assert "goal >= 2.5x: **not met**" in hopper  # 900 / 1020 = 0.88x
     # HalfCheetah is planned but has no result at all: still a section, all n = 0.
     cheetah = t2.split("### HalfCheetah-v5", 1)[1].split("###", 1)[0]

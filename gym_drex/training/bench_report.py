@@ -229,6 +229,10 @@ class _Data:
     def sections(self) -> list[tuple[str, int]]:
         return sorted(self.groups, key=lambda k: (k[0], k[1]))
 
+    def planned_count_keys(self) -> set[tuple[str, str | None]]:
+        """The (variant, noise) pairs some planned cell has."""
+        return {(v, n) for (_e, _s, v, n) in self.planned_count}
+
     def planned(self, env: str, steps: int, variant: str, noise: str | None) -> int | None:
         return self.planned_count.get((env, steps, variant, noise)) or None
 
@@ -317,9 +321,14 @@ def _goals(env: str, g: dict, ds: dict, pk: str | None) -> list[str]:
             not better and imp["std"] is not None and base["std"] is not None
             and abs(imp["avg"] - base["avg"]) <= (base["std"] or 0) and imp["std"] < base["std"]
         )  # fmt: skip
+        # The goal is "beats the baseline on the mean, or ties it with lower variance":
+        # a tie is a gap no larger than the baseline's std across seeds.
+        gap = abs(imp["avg"] - base["avg"])
         out.append(f"- improved {_num(imp['avg'])} vs baseline {_num(base['avg'])} on the mean: "
                    + ("met (higher mean)" if better else
-                      "met (tie within one baseline std, lower variance)" if tie_lower_var
+                      f"met: a lower mean, but a tie (the gap, {_num(gap)}, is within the "
+                      f"baseline's std across seeds, {_num(base['std'])}) with a lower std "
+                      f"({_num(imp['std'])})" if tie_lower_var
                       else "**not met**"))  # fmt: skip
     elif pk:
         out.append("- improved vs baseline: not decidable yet (a variant has no finished seed)")
@@ -332,6 +341,13 @@ def _verdict(ok: bool | None) -> str:
 
 def _table3(d: _Data, lines: list[str]) -> None:
     lines += ["## 2. Table 3 analogue: noise type (improved preset)", ""]
+    preset = _table2_noise("improved")
+    others = {n for (v, n) in d.planned_count_keys() if v == "improved" and n != preset}
+    others |= {n for g in d.groups.values() for (v, n) in g if v == "improved" and n != preset}
+    if not others:  # e.g. a grid of knobs at the preset's noise: no comparison to show
+        lines += [f"No cell here uses another noise type than the improved preset's "
+                  f"({preset}); `benchmarks/grids/table3.toml` runs the comparison.", ""]  # fmt: skip
+        return
     lines += [
         f"True return over seeds per noise type; the {_table2_noise('improved')} rows are "
         "Table 2's improved cells. Baseline D-REX rows appear only where a grid ran the "
