@@ -451,8 +451,11 @@ def test_report_all_variants(tmp_path):
     "improved, verdict",
     [
         # mean 902 (std 158) against the baseline's 1000 (std 316): a tie, lower std
-        ([702, 802, 902, 1002, 1102], "met: a lower mean, but a tie (the gap, 98, is within "
-                                      "the baseline's std across seeds, 316) with a lower std (158)"),
+        (
+            [702, 802, 902, 1002, 1102],
+            "met: a lower mean, but a tie (the gap, 98, is within the baseline's std "
+            "across seeds, 316) with a lower std (158)",
+        ),
         # mean 600: the gap (400) is more than the baseline's std
         ([400, 500, 600, 700, 800], "**not met**"),
     ],
@@ -463,7 +466,8 @@ def test_report_improved_against_baseline_verdict(tmp_path, improved, verdict):
     rows = [_row(hc, "improved", "ou", s, v) for s, v in enumerate(improved)]
     rows += [_row(hc, "drex", "epsilon", s, 600 + 200 * s) for s in range(5)]
     text = write_report([_write(tmp_path / "table2.jsonl", rows)]).read_text()
-    assert f"- improved {sum(improved) // len(improved)} vs baseline 1000 on the mean: {verdict}" in text
+    mean = sum(improved) // len(improved)
+    assert f"- improved {mean} vs baseline 1000 on the mean: {verdict}" in text
 
 
 def test_report_missing_variants_are_shown(tmp_path):

@@ -49,3 +49,28 @@ def test_someone_elses_handler_is_left_alone():
         assert mujoco.get_mju_user_warning() is not None and len(mine) == 1
     finally:
         mujoco.set_mju_user_warning(None)
+
+
+def test_bench_reads_its_grid_with_the_handler_on(monkeypatch, tmp_path):
+    """`gym-drex bench` makes a grid's envs in the parent process (to check its action
+    spaces): that happens with the handler installed, for a run and for --report."""
+    import gym_drex.training.bench as bench
+    import gym_drex.training.bench_report as bench_report
+    from gym_drex.cli import main
+
+    seen: list[bool] = []
+
+    def load_grid(path):
+        seen.append(mujoco.get_mju_user_warning() is not None)
+        raise ValueError("stop here: the grid itself is not the point")
+
+    def write_report(paths, out_dir=None, *, grids=None):
+        seen.append(mujoco.get_mju_user_warning() is not None)
+        return tmp_path / "report.md"
+
+    monkeypatch.setattr(bench, "load_grid", load_grid)
+    monkeypatch.setattr(bench_report, "write_report", write_report)
+    assert main(["bench", str(tmp_path / "g.toml")]) != 0  # load_grid's ValueError
+    assert main(["bench", "--report", str(tmp_path / "r.jsonl")]) == 0
+    assert seen == [True, True]
+    assert mujoco.get_mju_user_warning() is None  # restored

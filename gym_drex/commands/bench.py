@@ -49,12 +49,14 @@ def run(args: argparse.Namespace) -> int:
         >>> run(args)  # doctest: +SKIP
     """
     from gym_drex.training import require_torch
+    from gym_drex.training._mujoco import mujoco_warnings_once
 
     if args.report:
         from gym_drex.training.bench_report import write_report
 
         grids = [args.grid] if args.grid else None  # the planned cells, when given
-        out = write_report(args.report, args.report_dir, grids=grids)
+        with mujoco_warnings_once():  # reading a grid makes its envs once
+            out = write_report(args.report, args.report_dir, grids=grids)
         print(f"wrote {out}")
         return 0
     if not args.grid:
@@ -64,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
 
     from gym_drex.training.bench import load_grid, run_grid
 
-    grid = load_grid(args.grid)
+    with mujoco_warnings_once():
+        grid = load_grid(args.grid)
     results = args.results or str(Path(args.grid).with_suffix(".jsonl"))
 
     def log(msg: str) -> None:

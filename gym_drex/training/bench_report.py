@@ -341,12 +341,12 @@ def _verdict(ok: bool | None) -> str:
 
 def _table3(d: _Data, lines: list[str]) -> None:
     lines += ["## 2. Table 3 analogue: noise type (improved preset)", ""]
-    preset = _table2_noise("improved")
-    others = {n for (v, n) in d.planned_count_keys() if v == "improved" and n != preset}
-    others |= {n for g in d.groups.values() for (v, n) in g if v == "improved" and n != preset}
-    if not others:  # e.g. a grid of knobs at the preset's noise: no comparison to show
-        lines += [f"No cell here uses another noise type than the improved preset's "
-                  f"({preset}); `benchmarks/grids/table3.toml` runs the comparison.", ""]  # fmt: skip
+    pairs = d.planned_count_keys() | {k for g in d.groups.values() for k in g}
+    if not any(v in ("improved", "drex") and n != _table2_noise(v) for v, n in pairs):
+        # e.g. a grid of fit knobs at the presets' noise: no comparison to show
+        lines += ["No cell here uses another noise type than its preset's (improved: "
+                  f"{_table2_noise('improved')}); `benchmarks/grids/table3.toml` runs the "
+                  "comparison.", ""]  # fmt: skip
         return
     lines += [
         f"True return over seeds per noise type; the {_table2_noise('improved')} rows are "
