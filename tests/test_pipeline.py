@@ -44,6 +44,13 @@ def test_fit_writes_a_complete_model_folder(fitted):
     assert report["held_out"]["n_trajectories"] == 4
     assert len(report["held_out"]["per_level"]) == 4
     assert report["onnx_parity_max_abs_diff"] < 1e-5
+    # what a rerun needs to reproduce the model bit for bit (MuJoCo changes rollouts)
+    import numpy as np
+    import onnx
+
+    assert report["versions"]["numpy"] == np.__version__
+    assert report["versions"]["onnx"] == onnx.__version__
+    assert {"gym_drex", "torch", "gymnasium", "python", "onnxruntime"} <= set(report["versions"])
 
 
 def test_fit_reports_what_the_reward_pays_for_doing_nothing(fitted, demos):

@@ -31,7 +31,7 @@ from gym_drex.training.bc import train_bc
 from gym_drex.training.config import FitConfig, noise_for_actions, offset_for_env
 from gym_drex.training.export import check_parity, to_onnx
 from gym_drex.training.preferences import SnippetBank, _flat_actions, sample_pairs
-from gym_drex.training.report import fidelity, idle_scores, plot_report
+from gym_drex.training.report import fidelity, idle_scores, library_versions, plot_report
 from gym_drex.training.reward_net import RewardEnsemble, train_reward
 from gym_drex.training.rollouts import (
     Rollout,
@@ -350,6 +350,7 @@ def fit(
         "offset": offset_info,
         "demo_returns": demo_returns,
         "config": config.to_dict(),
+        "versions": library_versions("onnx", "onnxruntime"),
     }  # fmt: skip
     card = {
         "schema_version": 1,

@@ -14,7 +14,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["pearson", "spearman", "fidelity", "idle_scores", "plot_report"]
+__all__ = ["pearson", "spearman", "fidelity", "idle_scores", "plot_report", "library_versions"]
 
 
 def pearson(x: np.ndarray, y: np.ndarray) -> float:
@@ -212,3 +212,33 @@ def plot_report(
     with atomic_write(path, "wb") as f:
         fig.savefig(f, format="png", dpi=90)
     plt.close(fig)
+
+
+def library_versions(*extra: str) -> dict[str, str]:
+    """The versions a result depends on: gym_drex, gymnasium, numpy, torch, Python,
+    MuJoCo when installed, and the importable modules named in ``extra``.
+
+    A seeded fit reproduces bit for bit on the same versions; another MuJoCo (4.0.1
+    against 4.1.0) simulates differently, so its rollouts and model differ.
+
+    Example:
+        >>> v = library_versions("onnx")
+        >>> {"gym_drex", "numpy", "torch", "python", "onnx"} <= set(v)
+        True
+    """
+    import importlib
+    import platform
+
+    import torch
+
+    import gym_drex
+
+    out = {"gym_drex": gym_drex.__version__, "gymnasium": gym.__version__,
+           "torch": torch.__version__, "numpy": np.__version__,
+           "python": platform.python_version()}  # fmt: skip
+    for name in ("mujoco", *extra):
+        try:
+            out[name] = str(importlib.import_module(name).__version__)
+        except (ImportError, AttributeError):
+            pass
+    return out

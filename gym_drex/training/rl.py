@@ -26,6 +26,7 @@ import numpy as np
 
 from gym_drex._format import atomic_write
 from gym_drex.training._mujoco import mujoco_warnings_once
+from gym_drex.training.report import library_versions
 
 __all__ = ["ppo_hyperparams", "resolve_target", "Target", "train_policy", "evaluate_policy"]
 
@@ -278,25 +279,6 @@ def _card_summary(reward_model: str | None) -> dict[str, Any] | None:
     return {k: card.get(k) for k in keys}
 
 
-def _versions() -> dict[str, str]:
-    import gymnasium
-    import stable_baselines3
-    import torch
-
-    import gym_drex
-
-    out = {"gym_drex": gym_drex.__version__, "gymnasium": gymnasium.__version__,
-           "stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__,
-           "numpy": np.__version__, "python": platform.python_version()}  # fmt: skip
-    try:
-        import mujoco
-
-        out["mujoco"] = mujoco.__version__
-    except ImportError:
-        pass
-    return out
-
-
 def evaluate_policy(
     model, obs_normalizer, env_id: str, *, episodes: int, seed: int, reward_model=None
 ) -> dict[str, Any]:
@@ -441,7 +423,7 @@ def train_policy(
         "eval": ev,
         "times_s": {"train": round(t_train, 2), "eval": round(t_eval, 2)},
         "steps_per_s": round(timesteps / t_train, 1),
-        "versions": _versions(),
+        "versions": library_versions("stable_baselines3"),
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},
     }
     if out is not None:
