@@ -229,10 +229,6 @@ class _Data:
     def sections(self) -> list[tuple[str, int]]:
         return sorted(self.groups, key=lambda k: (k[0], k[1]))
 
-    def planned_count_keys(self) -> set[tuple[str, str | None]]:
-        """The (variant, noise) pairs some planned cell has."""
-        return {(v, n) for (_e, _s, v, n) in self.planned_count}
-
     def planned(self, env: str, steps: int, variant: str, noise: str | None) -> int | None:
         return self.planned_count.get((env, steps, variant, noise)) or None
 
@@ -317,13 +313,13 @@ def _goals(env: str, g: dict, ds: dict, pk: str | None) -> list[str]:
         )
     if imp["n"] and base["n"]:
         better = imp["avg"] > base["avg"]
-        tie_lower_var = (
-            not better and imp["std"] is not None and base["std"] is not None
-            and abs(imp["avg"] - base["avg"]) <= (base["std"] or 0) and imp["std"] < base["std"]
-        )  # fmt: skip
         # The goal is "beats the baseline on the mean, or ties it with lower variance":
         # a tie is a gap no larger than the baseline's std across seeds.
         gap = abs(imp["avg"] - base["avg"])
+        tie_lower_var = (
+            not better and imp["std"] is not None and base["std"] is not None
+            and gap <= (base["std"] or 0) and imp["std"] < base["std"]
+        )  # fmt: skip
         out.append(f"- improved {_num(imp['avg'])} vs baseline {_num(base['avg'])} on the mean: "
                    + ("met (higher mean)" if better else
                       f"met: a lower mean, but a tie (the gap, {_num(gap)}, is within the "
@@ -341,7 +337,8 @@ def _verdict(ok: bool | None) -> str:
 
 def _table3(d: _Data, lines: list[str]) -> None:
     lines += ["## 2. Table 3 analogue: noise type (improved preset)", ""]
-    pairs = d.planned_count_keys() | {k for g in d.groups.values() for k in g}
+    pairs = {(v, n) for (_e, _s, v, n) in d.planned_count}
+    pairs |= {k for g in d.groups.values() for k in g}
     if not any(v in ("improved", "drex") and n != _table2_noise(v) for v, n in pairs):
         # e.g. a grid of fit knobs at the presets' noise: no comparison to show
         lines += ["No cell here uses another noise type than its preset's (improved: "
