@@ -7,7 +7,8 @@ Two steps, so that a new reward model can be judged without training PPO again:
    deterministic episodes of the standard env; their next observations, actions and
    true returns are saved to ``results/fidelity/<env>/steps_<N>.npz`` (one file per
    snapshot, written atomically). PPO is seeded, so a stopped run restarted with the
-   same arguments retrains the same snapshots and skips the files already saved.
+   same arguments retrains the same snapshots; it replays each saved one, stops if it
+   differs (another simulator or torch build), and keeps the file.
 2. ``score MODEL...``: the learned return of every saved episode under each reward
    model, against its true return (Pearson, Spearman), over all snapshots, so the set
    spans worse-than-random to better-than-demonstrator play (and, with a run trained
@@ -75,12 +76,22 @@ def collect(a: argparse.Namespace) -> None:
         ppo.learn(a.every, reset_num_timesteps=False)
         trained += a.every
         target = out_dir / f"{a.tag}steps_{trained:07d}.npz"
-        if target.exists():
-            continue
         venv.training = False
         eps = play(ppo, venv, a.env, a.episodes, 50_000)
         venv.training = True
         lengths = np.array([len(e["obs"]) for e in eps])
+        if target.exists():
+            # A resumed run retrains from step 0; its snapshots must be the saved
+            # ones, or later files would come from another run (another simulator
+            # or torch build, say). Replaying a snapshot costs a few episodes.
+            with np.load(target, allow_pickle=False) as z:
+                same = np.array_equal(z["lengths"], lengths) and np.allclose(
+                    z["true"], [e["true"] for e in eps], rtol=1e-6, atol=1e-6)
+            if not same:
+                raise SystemExit(f"{target.name}: this run's snapshot differs from the "
+                                 "saved one; collect to a new --tag or remove the old files")
+            print(f"{trained} steps: matches the saved {target.name}", flush=True)
+            continue
 
         with atomic_write(target, "wb") as f:
             np.savez_compressed(
