@@ -37,7 +37,8 @@ HERE = Path(__file__).resolve().parent
 
 
 def _short(env_id: str) -> str:
-    return env_id.split("-")[0].lower()
+    """``"HalfCheetah-v5"`` -> ``"halfcheetah"``; a ``module:`` prefix is dropped."""
+    return env_id.split(":")[-1].split("-")[0].lower()
 
 
 def play(model, vecnorm, env_id: str, episodes: int, seed: int) -> list[dict]:
@@ -49,7 +50,8 @@ def play(model, vecnorm, env_id: str, episodes: int, seed: int) -> list[dict]:
     env.close()
 
     def act(obs):
-        a, _ = model.predict(vecnorm.normalize_obs(obs[None]), deterministic=True)
+        batch = {k: v[None] for k, v in obs.items()} if isinstance(obs, dict) else obs[None]
+        a, _ = model.predict(vecnorm.normalize_obs(batch), deterministic=True)
         return np.clip(a[0], low, high)
 
     demos = record(env_id, act, n_episodes=episodes, seed=seed, obs_dtype=np.float32)
@@ -70,7 +72,11 @@ def collect(a: argparse.Namespace) -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
     kwargs = json.loads(a.train_env_kwargs)
     venv = VecNormalize(make_vec_env(a.env, n_envs=1, seed=a.seed, env_kwargs=kwargs))
-    ppo = PPO("MlpPolicy", venv, seed=a.seed, device="cpu", verbose=0)
+    # Dict observations (goal-conditioned envs such as PointMaze) need SB3's
+    # MultiInputPolicy; the saved episodes hold them flattened, as demos do.
+    dict_obs = isinstance(venv.observation_space, gym.spaces.Dict)
+    policy = "MultiInputPolicy" if dict_obs else "MlpPolicy"
+    ppo = PPO(policy, venv, seed=a.seed, device="cpu", verbose=0)
     trained = 0
     while trained < a.steps:
         ppo.learn(a.every, reset_num_timesteps=False)
