@@ -191,7 +191,7 @@ def score(a: argparse.Namespace) -> None:
         f.write(json.dumps({"env": a.env, "demo_return": a.demo_return, "rows": rows},
                            indent=1) + "\n")  # fmt: skip
     n = len(paths)
-    fig, axes = plt.subplots(1, n, figsize=(4.5 * n, 4), squeeze=False)
+    fig, axes = plt.subplots(1, n, figsize=(max(4.5 * n, 7.0), 4), squeeze=False)
     for ax, p, r in zip(axes[0], paths, rows, strict=True):
         sc = ax.scatter(true, learned_by[p], c=steps, cmap="viridis", s=14)
         if a.demo_return is not None:
@@ -206,7 +206,7 @@ def score(a: argparse.Namespace) -> None:
         label = "/".join(Path(p).parts[-2:])
         ax.set_title(f"{label}: r = {r['pearson']:.3f}", fontsize=9)
     fig.colorbar(sc, ax=axes[0].tolist(), label="oracle PPO steps")
-    fig.suptitle(f"{a.env}: oracle PPO snapshots, learned vs true return")
+    fig.suptitle(f"{a.env.split(':')[-1]}: oracle PPO snapshots, learned vs true return")
     fig.savefig(base.with_suffix(".png"), dpi=80)
     print(f"wrote {base.with_suffix('.json')} and .png")
 
