@@ -7,7 +7,8 @@ ratio of the bundled Hopper reward), the script is checked to compute it again f
 the committed files; fit_variance.py runs on a tiny Pendulum config. Scripts whose
 smallest run is a full fit or a PPO run of minutes
 (fit_benchmark.py, offset_stats.py, termination_check.py, fidelity ``collect``) are
-left to the benchmarks themselves.
+left to the benchmarks themselves. random_policy_reward.py plays random actions in
+MuJoCo, whose version moves its figures, so it is checked for its bookkeeping.
 """
 
 from __future__ import annotations
@@ -48,6 +49,8 @@ FIDELITY = [
     ("Hopper-v5", "hopper", "models/hopper"),
     ("Walker2d-v5", "walker2d", "models/walker2d"),
     ("Ant-v5", "ant", "models/ant"),
+    ("gymnasium_robotics:PointMaze_UMazeDense-v3", "pointmaze_umazedense",
+     "models/pointmaze_umaze_dense"),  # Dict observations, saved flattened
 ]
 
 
@@ -176,3 +179,22 @@ def test_fit_variance_table_of_the_committed_results():
     rows = table_rows(run_script("fit_variance.py", "--table"))
     preset = next(r for r in rows if r[:2] == ["preset", "HalfCheetah-v5"])
     assert preset[3].split(", ")[1] == "1/3"
+
+
+def test_random_policy_reward_splits_a_fixed_horizon_at_the_fall():
+    """`random_policy_reward.py --fixed-horizon` plays every episode for the full 1000
+    steps and puts each step on one side of the first fall; without the flag the
+    episodes end at the termination, and a rerun prints the same figures (seeded)."""
+    args = ("random_policy_reward.py", "Hopper-v5", "models/hopper", "--episodes", "2")
+    out = run_script(*args, "--fixed-horizon")
+    m = re.search(r"before the fall (-?[\d.]+) a step \((\d+) steps\), after it (-?[\d.]+) "
+                  r"\((\d+) steps; max (-?[\d.]+)\)", out)  # fmt: skip
+    assert m, out
+    before, after = int(m.group(2)), int(m.group(4))
+    assert before + after == 2 * 1000 and 0 < before < 2000
+    assert float(m.group(5)) >= float(m.group(3))  # the max is at least the mean
+    first = run_script(*args)
+    m = re.search(r"models/hopper: (-?[\d.]+) a step, episodes of (\d+) steps", first)
+    assert m, first
+    assert 0 < int(m.group(2)) < 1000  # a random hopper falls, and the episode ends
+    assert run_script(*args) == first
