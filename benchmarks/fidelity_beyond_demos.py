@@ -146,14 +146,26 @@ def score(a: argparse.Namespace) -> None:
     forward = np.array([e["tag"] == "" for e in eps])
     top = np.flatnonzero(forward)[np.argsort(true[forward])[-3:]]  # the 3 best episodes
     backward = np.array([e["tag"] == "backward_" for e in eps])
-    rows, learned_by = [], {}
+    scored = []  # (label, sha256, per-step rewards of each episode, of the demos)
     for p in paths:
         m = RewardModel.load(p)
         per_step = [m(e["obs"], e["act"] if m.uses_action else None) for e in eps]
+        r_demo = None
+        if demo_obs is not None:
+            r_demo = m(demo_obs, demo_act if m.uses_action else None)
+        onnx_path = Path(p) / "model.onnx" if Path(p).is_dir() else Path(p)
+        scored.append((p, store.sha256_file(onnx_path), per_step, r_demo))
+    if a.average and len(scored) > 1:
+        # The mean of the models' rewards, step by step: an ensemble of separate fits.
+        per_step = [np.mean([s[2][i] for s in scored], axis=0) for i in range(len(eps))]
+        r_demo = None if demo_obs is None else np.mean([s[3] for s in scored], axis=0)
+        label = f"mean of the {len(scored)} models above"
+        scored.append((label, "+".join(s[1][:8] for s in scored), per_step, r_demo))
+    rows, learned_by = [], {}
+    for p, sha, per_step, r_demo in scored:
         learned = np.array([float(x.sum()) for x in per_step])
         learned_by[p] = learned
-        onnx_path = Path(p) / "model.onnx" if Path(p).is_dir() else Path(p)
-        row = {"model": p, "sha256": store.sha256_file(onnx_path), "n": len(true),
+        row = {"model": p, "sha256": sha, "n": len(true),
                "true_min": float(true.min()),
                "true_max": float(true.max()), "pearson": pearson(learned, true),
                "spearman": spearman(learned, true),
@@ -163,8 +175,7 @@ def score(a: argparse.Namespace) -> None:
         if backward.any():
             row["per_step_backward"] = float(np.mean([per_step[i].mean()
                                                       for i in np.flatnonzero(backward)]))
-        if demo_obs is not None:
-            r_demo = m(demo_obs, demo_act if m.uses_action else None)
+        if r_demo is not None:
             row["per_step_demos"] = float(r_demo.mean())
             row["demos_learned_return"] = float(r_demo.sum() / demos.n_episodes)
         if better.sum() >= 3:
@@ -190,9 +201,9 @@ def score(a: argparse.Namespace) -> None:
     with atomic_write(base.with_suffix(".json"), "w") as f:
         f.write(json.dumps({"env": a.env, "demo_return": a.demo_return, "rows": rows},
                            indent=1) + "\n")  # fmt: skip
-    n = len(paths)
+    n = len(scored)
     fig, axes = plt.subplots(1, n, figsize=(max(4.5 * n, 7.0), 4), squeeze=False)
-    for ax, p, r in zip(axes[0], paths, rows, strict=True):
+    for ax, (p, *_), r in zip(axes[0], scored, rows, strict=True):
         sc = ax.scatter(true, learned_by[p], c=steps, cmap="viridis", s=14)
         if a.demo_return is not None:
             ax.axvline(a.demo_return, color="grey", ls="--", lw=1, label="demos, true")
@@ -232,6 +243,8 @@ def main() -> None:
     s.add_argument("--demos", default=None,
                    help="demos.npz: also report the demos' mean learned reward per step")
     s.add_argument("--no-write", action="store_true", help="print the table only")
+    s.add_argument("--average", action="store_true",
+                   help="also score the step-by-step mean of the models' rewards")  # fmt: skip
     s.add_argument("models", nargs="*", help="model folders (default: bundled for the env)")
     a = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
