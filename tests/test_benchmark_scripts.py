@@ -198,3 +198,14 @@ def test_random_policy_reward_splits_a_fixed_horizon_at_the_fall():
     assert m, first
     assert 0 < int(m.group(2)) < 1000  # a random hopper falls, and the episode ends
     assert run_script(*args) == first
+
+
+def test_fidelity_score_average_of_one_model_twice_is_that_model(tmp_path):
+    """`score --average` adds the step-by-step mean of the models' rewards as one more
+    row; the mean of a model and its copy scores exactly as the model does."""
+    copy = tmp_path / "copy.onnx"
+    copy.write_bytes((REPO_ROOT / "models/hopper/model.onnx").read_bytes())
+    out = run_script("fidelity_beyond_demos.py", "score", "--env", "Hopper-v5", "--no-write",
+                     "--average", "models/hopper", str(copy))  # fmt: skip
+    rows = {r[0]: r[1:] for r in table_rows(out)}
+    assert rows["mean of the 2 models above"] == rows["models/hopper"] == rows[str(copy)]
