@@ -15,7 +15,9 @@ Two steps, so that a new reward model can be judged without training PPO again:
    with ``--train-env-kwargs '{"forward_reward_weight": -1}'``, running backwards: the
    exploit PPO found on one learned reward). Also reported: the
    correlation on the episodes better than the demonstrator, and where the learned
-   return peaks. Writes ``results/fidelity_<env>.json`` and ``.png``.
+   return peaks. Writes ``results/fidelity_<env>.json`` and ``.png``. With
+   ``--average``, the step-by-step mean of the models' rewards is scored as one more
+   row (its ``sha256`` entry joins the members' short hashes).
 
 The true reward is only read here to evaluate; nothing here trains a reward model.
 
