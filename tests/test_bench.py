@@ -233,6 +233,8 @@ def test_a_grid_overrides_ppo_arguments(tmp_path):
     ppo = line["train"]["ppo"]
     assert ppo["overrides"] == {"gamma": 0.9, "n_epochs": 1}
     assert ppo["settings"]["gamma"] == 0.9 and ppo["source"].endswith("+ overrides")
+    report = write_report([tmp_path / "r.jsonl"], tmp_path / "report", grids=[grid])
+    assert "+ overrides: gamma = 0.9, n_epochs = 1" in report.read_text()  # named, not implied
     with pytest.raises(ValueError, match=r"\[ppo_kwargs\] in g.toml.* unknown: \['gama'\]"):
         load_grid(_grid_file(tmp_path, body + "[ppo_kwargs]\ngama = 0.9\n"))
     with pytest.raises(ValueError, match=r"mix PPO settings"):

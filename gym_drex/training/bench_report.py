@@ -410,7 +410,7 @@ def _table_cost(d: _Data, lines: list[str]) -> None:
                 )
                 sps = _median(r["train"].get("steps_per_s") for r in rs)
                 for r in rs:
-                    sources[env].add(str((r["train"].get("ppo") or {}).get("source", "?")))
+                    sources[env].add(_ppo_source(r["train"].get("ppo") or {}))
 
                 def m(s: float | None) -> str:
                     return _num(None if s is None else s / 60, 2)
@@ -430,6 +430,15 @@ def _table_cost(d: _Data, lines: list[str]) -> None:
     for env in sorted(sources):
         lines.append(f"- {env}: " + "; ".join(sorted(sources[env])))
     lines.append("")
+
+
+def _ppo_source(ppo: dict) -> str:
+    """Where a cell's PPO settings came from, with the grid's overrides spelled out."""
+    source = str(ppo.get("source", "?"))
+    overrides = ppo.get("overrides") or {}
+    if overrides:
+        source += ": " + ", ".join(f"{k} = {v!r}" for k, v in sorted(overrides.items()))
+    return source
 
 
 def _table_fidelity(d: _Data, lines: list[str]) -> None:
