@@ -195,6 +195,9 @@ def measure(repeats: int, single_steps: int, vector_steps: int, which: str = "bu
             "processor": platform.processor() or platform.machine(),
             "python": platform.python_version(),
             "platform": platform.platform(),
+            # 1-minute load average as the run ends (this run's own process included):
+            # near 1 on an idle 2-core machine, near 3 with a PPO job on each core.
+            "load_average_1min": round(os.getloadavg()[0], 2),
         },
         "versions": {
             "gym_drex": gym_drex.__version__,
@@ -252,13 +255,14 @@ def markdown(results: dict[str, dict]) -> str:
            for label, k in part_rows]
     )  # fmt: skip
     nets = "\n".join(f"- {n}: {r['model']}" for n, r in results.items())
+    load = first["machine"].get("load_average_1min", "not recorded")
     return f"""{START}
 ## Wrapper overhead (HalfCheetah-v5)
 
 Command: `python benchmarks/wrapper_overhead.py` ({first['repeats']} repeats, median;
 {first['single_steps']} single-env steps and {first['vector_steps']} x {first['num_envs']}
 vector steps per repeat, bare and wrapped alternating). Machine:
-{first['machine']['cpu_count']}-core CPU shared with other jobs
+{first['machine']['cpu_count']}-core CPU, load average {load} at the end of the run
 ({first['machine']['platform']}), Python {first['machine']['python']},
 onnxruntime {first['versions']['onnxruntime']}, gymnasium {first['versions']['gymnasium']}.
 Raw numbers: [results/wrapper_overhead.json](results/wrapper_overhead.json). Reward nets:
@@ -272,11 +276,12 @@ Where the time goes (median microseconds per call):
 {parts}
 
 Reading: the wrapper's own Python (the extra `step` frame, flattening, the `info`
-entry) costs 1-2.5 microseconds a step; the rest is onnxruntime. For the 2x256 MLP,
+entry) costs a few microseconds a step (the bookkeeping row is a difference of two
+medians, so it is within this machine's noise); the rest is onnxruntime. For the 2x256 MLP,
 inference between two MuJoCo steps costs more than the same call with hot caches: the
 net's ~280 KB of float32 weights are out of L1 after the simulator has run. The
 linear net's 17 weights are not, and its call is mostly onnxruntime's fixed cost. On
-this shared 2-core machine run-to-run noise is several percent, so ratios move
+this 2-core machine run-to-run noise is several percent, so ratios move
 between runs; they are ratios of medians of alternating bare and wrapped runs, so
 load hits both sides alike.
 {END}
