@@ -34,6 +34,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+from results_io import model_sha256  # this folder's helpers
 
 HERE = Path(__file__).resolve().parent
 
@@ -155,8 +156,7 @@ def score(a: argparse.Namespace) -> None:
         r_demo = None
         if demo_obs is not None:
             r_demo = m(demo_obs, demo_act if m.uses_action else None)
-        onnx_path = Path(p) / "model.onnx" if Path(p).is_dir() else Path(p)
-        scored.append((p, store.sha256_file(onnx_path), per_step, r_demo))
+        scored.append((p, model_sha256(p), per_step, r_demo))
     if a.average and len(scored) > 1:
         # The mean of the models' rewards, step by step: an ensemble of separate fits.
         per_step = [np.mean([s[2][i] for s in scored], axis=0) for i in range(len(eps))]

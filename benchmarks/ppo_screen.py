@@ -23,10 +23,9 @@ from __future__ import annotations
 import argparse
 import os
 import time
-from pathlib import Path
 
 import numpy as np
-from results_io import append_row, read_rows  # this folder's results-file helpers
+from results_io import append_row, model_sha256, onnx_file, read_rows  # this folder's helpers
 
 
 def _standardisation(model_path: str) -> tuple[np.ndarray, np.ndarray] | None:
@@ -34,9 +33,8 @@ def _standardisation(model_path: str) -> tuple[np.ndarray, np.ndarray] | None:
     import onnx
     from onnx import numpy_helper
 
-    path = Path(model_path)
-    path = path / "model.onnx" if path.is_dir() else path
-    inits = {i.name: numpy_helper.to_array(i) for i in onnx.load(str(path)).graph.initializer}
+    inits = {i.name: numpy_helper.to_array(i)
+             for i in onnx.load(str(onnx_file(model_path))).graph.initializer}
     if "m0_mean" not in inits:
         return None
     return inits["m0_mean"], inits["m0_std"]
@@ -70,7 +68,6 @@ def screen(model_path: str, seed: int, a: argparse.Namespace, done: set) -> None
     from stable_baselines3.common.vec_env import VecNormalize
 
     from gym_drex.reward_model import RewardModel
-    from gym_drex.store import sha256_file
     from gym_drex.training.rl import resolve_target
 
     torch.set_num_threads(1)
@@ -80,7 +77,7 @@ def screen(model_path: str, seed: int, a: argparse.Namespace, done: set) -> None
     target = resolve_target(model_path, env=a.env)
     reward = RewardModel.load(model_path)
     stats = _standardisation(model_path)
-    sha = sha256_file(Path(model_path) / "model.onnx" if Path(model_path).is_dir() else model_path)
+    sha = model_sha256(model_path)
     fit_config = (reward.card or {}).get("fit_config")
     venv = VecNormalize(make_vec_env(target.make, n_envs=1, seed=seed))
     model = PPO("MlpPolicy", venv, seed=seed, device="cpu", verbose=0)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from results_io import append_row, read_rows  # this folder's results-file helpers
+from results_io import append_row, model_sha256, read_rows  # this folder's helpers
 
 RESULTS = Path(__file__).resolve().parent / "results" / "termination.jsonl"
 
@@ -30,7 +30,6 @@ def main() -> None:
                     help="PPO settings, as `gym-drex train --ppo`")  # fmt: skip
     a = ap.parse_args()
 
-    from gym_drex import store
     from gym_drex.training.rl import resolve_target, train_policy
 
     # Rows written before the key held the model's sha (the 2x256 MLP Hopper reward of
@@ -40,8 +39,7 @@ def main() -> None:
         for terminate in (True, False):
             kwargs = {"terminate_when_unhealthy": terminate}
             target = resolve_target(a.id, env_kwargs=kwargs)
-            onnx = Path(target.reward_model)
-            sha = store.sha256_file(onnx / "model.onnx" if onnx.is_dir() else onnx)
+            sha = model_sha256(target.reward_model)
             key = f"{a.id}/{sha[:8]}/{a.ppo}/terminate={terminate}/seed{seed}/{a.timesteps}"
             if key in done:
                 continue
