@@ -61,6 +61,14 @@ def test_committed_grids_load():
         c.key for c in t2.cells() if c.variant == "improved" and c.env_id == "HalfCheetah-v5"}
     for c in hc.cells():
         assert hc.fit_config(c) == {**t2.fit_config(c), "still_pose_level": 0.8}
+    # Policy selection: table2_sb3's and hopper_still_sb3's improved cells, same fits.
+    for name, like in (("hopper_select_sb3", sb3), ("hopper_still_select_sb3", still)):
+        sel = load_grid(GRIDS / f"{name}.toml")
+        assert (sel.select_every, sel.select_episodes, sel.ppo) == (50_000, 5, "sb3")
+        assert {c.key for c in sel.cells()} == {
+            c.key for c in like.cells() if c.variant == "improved"}
+        for c in sel.cells():
+            assert sel.fit_config(c) == like.fit_config(c)
 
 
 def _grid_file(tmp_path, body: str):
@@ -679,3 +687,28 @@ def test_offset_rule_added_later_reruns_only_the_cells_it_changes(tmp_path):
     text = write_report(results, tmp_path / "rep", grids=[]).read_text()
     superseded = text.split("## 6. Superseded")[1]
     assert "Hopper-v5/improved/ou/seed0" in superseded and "HalfCheetah" not in superseded
+
+
+def test_a_grid_keeps_the_best_policy_by_its_training_reward(tmp_path):
+    """``select_every`` trains each cell with policy selection: the fingerprint changes
+    (the plain grid's lines are not its results), the line holds both evaluations, and
+    the report shows them side by side."""
+    body = ('name = "s"\nenvs = ["Pendulum-v1"]\nvariants = ["oracle"]\nppo = "sb3"\n'
+            "seeds = [0]\ntimesteps = 64\neval_episodes = 1\n")  # fmt: skip
+    over = "[ppo_kwargs]\nn_steps = 32\nbatch_size = 32\n"
+    plain = load_grid(_grid_file(tmp_path, body + over))
+    grid = load_grid(_grid_file(tmp_path, "select_every = 32\nselect_episodes = 1\n" + body + over))
+    cell = grid.cells()[0]
+    assert (grid.select_every, grid.select_episodes) == (32, 1)
+    assert (plain.select_every, plain.select_episodes) == (None, 5)
+    assert grid.fingerprint(cell) != plain.fingerprint(cell)
+    (line,) = run_grid(grid, tmp_path / "r.jsonl", workers=1, workdir=tmp_path / "runs")
+    sel = line["train"]["selection"]
+    assert [h["step"] for h in sel["history"]] == [32, 64] and sel["episodes"] == 1
+    text = write_report([tmp_path / "r.jsonl"], tmp_path / "report", grids=[grid]).read_text()
+    assert "## 6. The policy kept by its training reward" in text
+    assert f"| `{cell.key}` | 64 |" in text
+    with pytest.raises(ValueError, match="`select_episodes` in g.toml needs `select_every`"):
+        load_grid(_grid_file(tmp_path, "select_episodes = 3\n" + body))
+    with pytest.raises(ValueError, match="`select_every` in g.toml should be a positive"):
+        load_grid(_grid_file(tmp_path, "select_every = 0\n" + body))

@@ -170,3 +170,50 @@ def test_train_verb_ppo_kwargs(tmp_path, capsys):
     assert "`--ppo-kwargs` should be a JSON object" in capsys.readouterr().err
     assert main(["train", "Pendulum-v1", "--ppo-kwargs", '{"gama": 0.9}']) == 1
     assert "unknown: ['gama']" in capsys.readouterr().err
+
+
+def test_policy_selection_keeps_the_run_and_reads_no_true_reward(pendulum_model):
+    import drex_test_envs  # noqa: F401  (DrexTestNoisyPendulum-v0: Pendulum, noise reward)
+
+    kw = dict(timesteps=4096, eval_episodes=2, ppo="sb3", seed=3)
+    plain = train_policy(resolve_target(str(pendulum_model)), **kw)
+    sel = train_policy(resolve_target(str(pendulum_model)), select_every=1024,
+                       select_episodes=2, **kw)  # fmt: skip
+    # The checks draw no random numbers: the final policy is the plain run's.
+    assert sel["eval"] == plain["eval"]
+    s = sel["selection"]
+    # Rollouts of 2048: a check at the start of the second, and one after training.
+    assert [h["step"] for h in s["history"]] == [2048, 4096]
+    best = max(s["history"], key=lambda h: h["mean"])
+    assert (s["best_step"], s["best_mean"]) == (best["step"], best["mean"])
+    assert s["env_steps"] == 2 * 2 * 200 and sel["times_s"]["selection"] > 0
+    ev = sel["eval_selected"]
+    assert ev["episodes"] == 2 and len(ev["true_returns"]) == 2
+    if s["best_step"] == 4096:
+        assert ev == sel["eval"]
+    # The same run on an env whose own reward is noise: the choice is unchanged, the
+    # true returns are not (they are read only to score the kept policy).
+    noisy = train_policy(resolve_target(str(pendulum_model), env="DrexTestNoisyPendulum-v0"),
+                         select_every=1024, select_episodes=2, **kw)  # fmt: skip
+    assert noisy["selection"]["history"] == s["history"]
+    assert noisy["eval_selected"]["learned_returns"] == ev["learned_returns"]
+    assert noisy["eval_selected"]["true_returns"] != ev["true_returns"]
+
+
+def test_policy_selection_arguments_are_checked():
+    for bad in (0, -5, 1.5):
+        with pytest.raises(ValueError, match="`select_every` should be a positive"):
+            train_policy(resolve_target("Pendulum-v1"), timesteps=64, select_every=bad)
+    with pytest.raises(ValueError, match="`select_episodes` should be at least 1"):
+        train_policy(resolve_target("Pendulum-v1"), timesteps=64, select_every=10,
+                     select_episodes=0)  # fmt: skip
+
+
+def test_train_verb_select(tmp_path, capsys):
+    out = tmp_path / "rec.json"
+    assert main(["train", "Pendulum-v1", "--timesteps", "64", "--eval-episodes", "1",
+                 "--ppo", "sb3", "--ppo-kwargs", '{"n_steps": 32, "batch_size": 32}',
+                 "--select-every", "32", "--select-episodes", "1", "-o", str(out)]) == 0
+    rec = json.loads(out.read_text())
+    assert [h["step"] for h in rec["selection"]["history"]] == [32, 64]
+    assert "kept the policy of step" in capsys.readouterr().out

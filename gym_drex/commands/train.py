@@ -43,6 +43,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--ppo-kwargs", default=None, metavar="JSON",
         help='PPO arguments replacing the chosen settings\' ones, e.g. \'{"gamma": 0.999}\'',
     )  # fmt: skip
+    p.add_argument(
+        "--select-every", type=int, default=None, metavar="N",
+        help="every N steps, and at the end, score the policy on the training reward and "
+        "also evaluate the best one (no true reward is read to choose it)",
+    )  # fmt: skip
+    p.add_argument("--select-episodes", type=int, default=5, metavar="K",
+                   help="deterministic episodes per --select-every check")  # fmt: skip
     p.add_argument("--progress", action="store_true", help="show SB3's progress bar")
     p.set_defaults(func=run)
 
@@ -66,7 +73,9 @@ def run(args: argparse.Namespace) -> int:
                        eval_episodes=args.eval_episodes, out=args.out,
                        progress=args.progress, save_policy=args.save_policy,
                        ppo=args.ppo,
-                       ppo_kwargs=parse_json_object(args.ppo_kwargs, "--ppo-kwargs"))  # fmt: skip
+                       ppo_kwargs=parse_json_object(args.ppo_kwargs, "--ppo-kwargs"),
+                       select_every=args.select_every,
+                       select_episodes=args.select_episodes)  # fmt: skip
     ev = rec["eval"]
     learned = ev["learned_returns"]
     print(
@@ -74,8 +83,17 @@ def run(args: argparse.Namespace) -> int:
         f"{rec['times_s']['train']:.0f} s, settings: {rec['ppo']['source']})\n"
         f"true return over {ev['episodes']} episodes: {ev['true_mean']:.1f} +- {ev['true_std']:.1f}"
         + (f"; learned return {sum(learned) / len(learned):.1f}" if learned else "")
+        + (_selected_line(rec) if "eval_selected" in rec else "")
         + (f"\nwrote {args.out}" if args.out else "")
     )
     if args.out is None:
         print(json.dumps({"true_returns": ev["true_returns"]}))
     return 0
+
+
+def _selected_line(rec: dict) -> str:
+    sel, ev = rec["selection"], rec["eval_selected"]
+    return (
+        f"\nkept the policy of step {sel['best_step']} (training-reward return "
+        f"{sel['best_mean']:.1f}): true return {ev['true_mean']:.1f} +- {ev['true_std']:.1f}"
+    )

@@ -116,6 +116,8 @@ class Grid:
     root: str = "."
     ppo: str = "zoo"
     ppo_kwargs: dict[str, Any] = field(default_factory=dict)
+    select_every: int | None = None
+    select_episodes: int = 5
 
     def cells(self) -> list[Cell]:
         """Cells in run order: seed-major, so a stopped grid has every variant's
@@ -165,7 +167,8 @@ class Grid:
     def fingerprint(self, cell: Cell) -> str:
         """A short hash of what a cell's result depends on besides its key and budget:
         the ``[fit]`` table, the evaluation episodes, the PPO settings (when not the
-        zoo's), the ``[ppo_kwargs]`` table (when not empty) and the demos file's contents.
+        zoo's), the ``[ppo_kwargs]`` table (when not empty), the policy selection (when
+        on) and the demos file's contents.
 
         Example:
             >>> g = Grid(name="t", envs=["Pendulum-v1"], variants=["oracle"], noise=[],
@@ -180,6 +183,8 @@ class Grid:
             parts["ppo"] = self.ppo
         if self.ppo_kwargs:  # the same: lines without overrides keep theirs
             parts["ppo_kwargs"] = self.ppo_kwargs
+        if self.select_every is not None:  # the same: lines without selection keep theirs
+            parts["select"] = {"every": self.select_every, "episodes": self.select_episodes}
         if cell.variant != "oracle":
             from gym_drex.store import sha256_file
 
@@ -230,8 +235,11 @@ def load_grid(path: str | os.PathLike) -> Grid:
     Keys: ``name``, ``envs``, ``variants``, ``seeds`` and ``timesteps`` (required);
     ``noise`` (default ``["preset"]``), ``eval_episodes`` (10), ``ppo`` (``"zoo"``: the
     RL Zoo's settings for the env; ``"sb3"``: SB3's defaults plus VecNormalize), a
-    ``[demos]`` table (env id -> demos file, relative to the grid file) and a ``[fit]``
-    table of FitConfig knobs applied to every fitted cell.
+    ``[demos]`` table (env id -> demos file, relative to the grid file), a ``[fit]``
+    table of FitConfig knobs applied to every fitted cell, a ``[ppo_kwargs]`` table of
+    PPO overrides, and ``select_every`` / ``select_episodes`` (off / 5: keep the policy
+    that scores best on the training reward too, see
+    :func:`~gym_drex.training.rl.train_policy`).
 
     Example:
         >>> import tempfile, pathlib
@@ -254,7 +262,8 @@ def load_grid(path: str | os.PathLike) -> Grid:
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{path.name} is not valid TOML: {e}") from e
     known = {"name", "envs", "variants", "noise", "seeds", "timesteps", "demos",
-             "eval_episodes", "fit", "ppo", "ppo_kwargs"}  # fmt: skip
+             "eval_episodes", "fit", "ppo", "ppo_kwargs", "select_every",
+             "select_episodes"}  # fmt: skip
     unknown = sorted(set(data) - known)
     if unknown:
         raise ValueError(f"unknown key(s) {unknown} in {path.name}; known: {sorted(known)}")
@@ -293,6 +302,9 @@ def load_grid(path: str | os.PathLike) -> Grid:
     if ppo not in PPO_SETTINGS:
         raise ValueError(f"`ppo` in {path.name} should be one of {PPO_SETTINGS}. "
                          f"Received {ppo!r}")  # fmt: skip
+    if "select_episodes" in data and "select_every" not in data:
+        raise ValueError(f"`select_episodes` in {path.name} needs `select_every` (how often "
+                         f"to check); it has none")  # fmt: skip
     grid = Grid(
         name=str(data.get("name", path.stem)),
         envs=envs,
@@ -306,6 +318,8 @@ def load_grid(path: str | os.PathLike) -> Grid:
         root=str(path.parent.resolve()),
         ppo=ppo,
         ppo_kwargs=dict(data.get("ppo_kwargs", {})),
+        select_every=positive_int("select_every") if "select_every" in data else None,
+        select_episodes=positive_int("select_episodes", 5),
     )
     if grid.ppo_kwargs:
         from gym_drex.training.rl import check_ppo_overrides
@@ -457,7 +471,8 @@ def run_cell(cell: Cell, grid: Grid, workdir: str) -> dict[str, Any]:
         target = Target(cell.env_id, str(out), cell.env_id, {})
     record = train_policy(target, timesteps=grid.timesteps, seed=cell.seed,
                           eval_episodes=grid.eval_episodes, ppo=grid.ppo,
-                          ppo_kwargs=grid.ppo_kwargs)  # fmt: skip
+                          ppo_kwargs=grid.ppo_kwargs, select_every=grid.select_every,
+                          select_episodes=grid.select_episodes)  # fmt: skip
     return {
         "cell": cell.key,
         "grid": grid.name,

@@ -9,6 +9,8 @@ cell, see :mod:`gym_drex.training.bench`) and writes a markdown report with
 3. the cost (fit phases, fit + train wall time per cell, PPO steps/s and settings),
 4. the reward fidelity of every fitted cell,
 5. the planned cells that have no result yet,
+6. where cells kept the policy that scored best on their training reward, that
+   policy's true return beside the final one's,
 
 and one PNG per report: the true return of every seed per variant and env, with the
 demonstrator's average as a line. Every planned variant is shown with its number of
@@ -466,6 +468,53 @@ def _table_fidelity(d: _Data, lines: list[str]) -> None:
     lines.append("")
 
 
+def _next_section(lines: list[str]) -> int:
+    """The number of the next optional section (they follow the five fixed ones)."""
+    return 1 + sum(1 for x in lines if x.startswith("## ") and x[3:4].isdigit())
+
+
+def _table_selected(d: _Data, lines: list[str]) -> None:
+    """Cells trained with policy selection: the final policy beside the kept one."""
+    rows = [r for r in d.rows if r["train"].get("eval_selected")]
+    if not rows:
+        return
+    lines += [f"## {_next_section(lines)}. The policy kept by its training reward", ""]
+    lines += [
+        "These cells also scored the policy on the reward PPO trained on (the learned "
+        "one; the true one for the oracle) during training and kept the best; no true "
+        "reward chose it. Both policies are evaluated on the true reward, with the same "
+        "episodes. The tables above use the final policy.",
+        "",
+    ]
+    header = ["cell", "budget", "final policy", "kept: step", "kept: training-reward return",
+              "kept policy", "checks"]  # fmt: skip
+    body, by_group = [], defaultdict(lambda: ([], []))
+    for r in sorted(rows, key=lambda r: (r["env_id"], r["timesteps"], r["cell"])):
+        sel, kept = r["train"]["selection"], r["train"]["eval_selected"]["true_mean"]
+        body.append([f"`{r['cell']}`", _budget(int(r["timesteps"])), _num(_score(r)),
+                     f"{sel['best_step']:,}", _num(sel["best_mean"], 1), _num(kept),
+                     f"{len(sel['history'])} x {sel['episodes']} episodes"])  # fmt: skip
+        noise = None if r["variant"] == "oracle" else r.get("noise")
+        final, chosen = by_group[(r["env_id"], int(r["timesteps"]), r["variant"], noise)]
+        final.append(_score(r))
+        chosen.append(float(kept))
+    lines += _table(header, body)
+    lines += ["", "Averages over seeds (std/mean in brackets):", ""]
+    avg_rows = []
+    for (env, steps, variant, noise), (final, chosen) in sorted(
+        by_group.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2], str(kv[0][3]))
+    ):
+        cells = []
+        for values in (final, chosen):
+            st = _stats(values)
+            cv = _ratio(st["std"], st["avg"])
+            cells.append(_num(st["avg"]) + (f" ({cv:.2f})" if cv is not None else ""))
+        avg_rows.append([d.label(env, steps), variant + (f" ({noise})" if noise else ""),
+                         str(len(final)), *cells])  # fmt: skip
+    lines += _table(["env", "variant", "seeds", "final policy", "kept policy"], avg_rows)
+    lines.append("")
+
+
 def _missing(d: _Data, planned: set, grid_notes: list[str], lines: list[str]) -> None:
     lines += ["## 5. Planned cells without a result", ""]
     done = {(r["cell"], int(r["timesteps"])) for r in d.rows}
@@ -490,7 +539,8 @@ def _missing(d: _Data, planned: set, grid_notes: list[str], lines: list[str]) ->
 def _superseded(rows: list[dict[str, Any]], configs: dict, lines: list[str]) -> None:
     if not rows:
         return
-    lines += ["## 6. Superseded results (fitted with earlier preset defaults)", "",
+    lines += [f"## {_next_section(lines)}. Superseded results (fitted with earlier preset "
+              "defaults)", "",
               "Not in the tables above; their cells run again with the current knobs.", "",
               "| cell | true return | knobs that differ now (then -> now) |", "|---|---:|---|"]
     from gym_drex.training.config import with_legacy_knobs
@@ -698,6 +748,7 @@ def write_report(
     _table_cost(data, lines)
     _table_fidelity(data, lines)
     _missing(data, planned, grid_notes, lines)
+    _table_selected(data, lines)
     _superseded(superseded, configs, lines)
 
     _plot(data, png_path)

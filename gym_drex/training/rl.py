@@ -350,6 +350,93 @@ def _check_eval_env(target: Target) -> None:
         standard.close()
 
 
+def _selection_callback(target: Target, every: int, episodes: int, seed: int, venv: Any):
+    """An SB3 callback that keeps the policy with the best return on the training reward.
+
+    At the first rollout start after every ``every`` steps, and after training (see
+    ``finish``), it plays
+    ``episodes`` deterministic episodes in a fresh copy of the env PPO trains in (the
+    learned reward; the true one for the oracle), with the training VecNormalize's
+    current observation statistics, and keeps a copy of the policy and of those
+    statistics when the mean return beats every earlier one. It reads no other reward:
+    the true return of a learned-reward run is never looked at to choose. It draws no
+    random numbers (deterministic actions, a separately seeded env), so training takes
+    the same path as without it.
+    """
+    import copy
+
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    normalizer = venv if isinstance(venv, VecNormalize) else None
+
+    class KeepBest(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.next_at = every
+            self.history: list[dict[str, float]] = []
+            self.best: tuple[float, int, dict, Any] | None = None
+            self.seconds = 0.0
+            self.env_steps = 0
+            self.env = target.make()
+
+        def _on_rollout_start(self) -> None:
+            # A rollout starts right after an update: the policy checked is the one
+            # PPO has after `num_timesteps` steps (a check inside a rollout would see
+            # the policy of its start again).
+            if self.num_timesteps >= self.next_at:
+                while self.next_at <= self.num_timesteps:
+                    self.next_at += every
+                self.check()
+
+        def _on_step(self) -> bool:
+            return True
+
+        def check(self) -> None:
+            t = time.perf_counter()
+            rms = None if normalizer is None else copy.deepcopy(normalizer.obs_rms)
+            returns = []
+            for ep in range(episodes):
+                obs, _ = self.env.reset(seed=20_000 + seed + ep)
+                done, ret = False, 0.0
+                while not done:
+                    o = obs if normalizer is None else normalizer.normalize_obs(obs)
+                    action, _ = self.model.predict(o, deterministic=True)
+                    obs, r, term, trunc, _ = self.env.step(action)
+                    ret += float(r)
+                    self.env_steps += 1
+                    done = term or trunc
+                returns.append(ret)
+            mean = float(np.mean(returns))
+            self.history.append({"step": int(self.num_timesteps), "mean": round(mean, 4)})
+            if self.best is None or mean > self.best[0]:
+                state = copy.deepcopy(self.model.policy.state_dict())
+                self.best = (mean, int(self.num_timesteps), state, rms)
+            self.seconds += time.perf_counter() - t
+
+        def finish(self) -> None:
+            """Score the final policy (the one after the last update) too."""
+            self.check()
+            self.env.close()
+
+        def restore_best(self) -> None:
+            """Load the kept policy (and its observation statistics) into the model."""
+            _, _, state, rms = self.best
+            self.model.policy.load_state_dict(state)
+            if normalizer is not None:
+                normalizer.obs_rms = rms
+
+        def summary(self) -> dict[str, Any]:
+            mean, step, _, _ = self.best
+            return {"by": "mean return on the training reward (the learned one; the true "
+                          "one for the oracle), deterministic policy",
+                    "every": every, "episodes": episodes, "history": self.history,
+                    "best_step": step, "best_mean": round(mean, 4),
+                    "env_steps": self.env_steps, "seconds": round(self.seconds, 2)}  # fmt: skip
+
+    return KeepBest()
+
+
 @mujoco_warnings_once()
 def train_policy(
     target: Target,
@@ -362,12 +449,23 @@ def train_policy(
     save_policy: str | os.PathLike | None = None,
     ppo: str = "zoo",
     ppo_kwargs: dict[str, Any] | None = None,
+    select_every: int | None = None,
+    select_episodes: int = 5,
 ) -> dict[str, Any]:
     """Train SB3 PPO on ``target`` and evaluate it on the true reward.
 
     ``ppo`` picks the settings (``"zoo"`` or ``"sb3"``) and ``ppo_kwargs`` overrides
     single PPO arguments on top (see :func:`ppo_hyperparams`); the record's ``ppo``
     entry has what ran.
+
+    ``select_every`` (off by default) also keeps the policy whose ``select_episodes``
+    deterministic episodes score best on the reward PPO trains on, checked every
+    ``select_every`` steps and at the end. No true reward is read to choose it (the
+    oracle's training reward is the true one). The final policy is evaluated as
+    without selection (``eval``: the run is the same), and the kept one beside it
+    (``eval_selected``, with the choice in ``selection``). Its episodes are extra
+    env steps, not PPO's budget; their time is ``times_s["selection"]``, outside
+    ``times_s["train"]``.
 
     Returns the JSON record (also written atomically to ``out`` when given): config,
     PPO settings and their source, true and learned returns, timings, versions.
@@ -386,6 +484,11 @@ def train_policy(
         raise ValueError(f"`timesteps` should be a positive integer. Received {timesteps}")
     if eval_episodes < 1:
         raise ValueError(f"`eval_episodes` should be at least 1. Received {eval_episodes}")
+    if select_every is not None and not (isinstance(select_every, int) and select_every >= 1):
+        raise ValueError(f"`select_every` should be a positive number of steps or None. "
+                         f"Received {select_every!r}")  # fmt: skip
+    if not (isinstance(select_episodes, int) and select_episodes >= 1):
+        raise ValueError(f"`select_episodes` should be at least 1. Received {select_episodes!r}")
     _check_eval_env(target)
     torch.set_num_threads(1)
     kwargs, info = ppo_hyperparams(target.base_env_id, ppo, ppo_kwargs)
@@ -397,8 +500,13 @@ def train_policy(
     policy = "MultiInputPolicy" if dict_obs else "MlpPolicy"
     info["policy"] = policy
     model = PPO(policy, venv, seed=seed, device="cpu", verbose=0, **kwargs)
-    model.learn(total_timesteps=timesteps, progress_bar=progress)
-    t_train = time.perf_counter() - t0
+    keep = None
+    if select_every is not None:
+        keep = _selection_callback(target, select_every, select_episodes, seed, venv)
+    model.learn(total_timesteps=timesteps, progress_bar=progress, callback=keep)
+    if keep is not None:
+        keep.finish()
+    t_train = time.perf_counter() - t0 - (keep.seconds if keep is not None else 0.0)
     normalizer = venv if isinstance(venv, VecNormalize) else None
     if normalizer is not None:
         normalizer.training = False
@@ -408,6 +516,12 @@ def train_policy(
     t_eval = time.perf_counter() - t1
     if save_policy is not None:
         model.save(str(save_policy))
+    selected = None
+    if keep is not None:
+        keep.restore_best()
+        selected = evaluate_policy(model, normalizer, target.base_env_id,
+                                   episodes=eval_episodes, seed=10_000 + seed,
+                                   reward_model=target.reward_model)  # fmt: skip
     venv.close()
     record = {
         "kind": "train",
@@ -421,7 +535,9 @@ def train_policy(
         "timesteps": timesteps,
         "ppo": info,
         "eval": ev,
-        "times_s": {"train": round(t_train, 2), "eval": round(t_eval, 2)},
+        **({} if keep is None else {"selection": keep.summary(), "eval_selected": selected}),
+        "times_s": {"train": round(t_train, 2), "eval": round(t_eval, 2),
+                    **({} if keep is None else {"selection": round(keep.seconds, 2)})},
         "steps_per_s": round(timesteps / t_train, 1),
         "versions": library_versions("stable_baselines3"),
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},
