@@ -7,9 +7,11 @@ Measures env steps per second of
 * an 8-env :class:`gymnasium.vector.SyncVectorEnv` bare vs wrapped in
   :class:`gym_drex.LearnedRewardVectorWrapper` (one batched inference per step);
 
-with two reward nets: the bundled ``DREX-HalfCheetah-v0`` (the improved preset's
-linear tanh net) and a 2x256 tanh MLP of the paper's size built with the onnx helper
-API (``--model`` picks one, both by default). Bare and wrapped runs alternate
+with three reward nets: the bundled ``DREX-HalfCheetah-v0`` (the improved preset's
+linear tanh net) as ``gym.make`` loads it (the folded numpy form, see
+:mod:`gym_drex._affine`), the same net on onnxruntime, and a 2x256 tanh MLP of the
+paper's size built with the onnx helper API, which onnxruntime computes (``--model``
+picks one, all three by default). Bare and wrapped runs alternate
 within each repeat so drift on a shared machine hits both alike; the figure reported
 is the ratio of the medians over the repeats. A breakdown of where the time goes (env
 step, inference per call, wrapper bookkeeping) is measured too.
@@ -85,7 +87,7 @@ def breakdown(model: RewardModel, n: int) -> dict[str, float]:
     obs = env.step(a)[0]
     wrapped = LearnedRewardWrapper(gym.make(ENV_ID), model)
     wrapped.reset(seed=0)
-    session = model._session
+    session = model._session  # the onnxruntime rows time the session whatever the backend
     one = obs[None].astype(np.float32)
     batch = np.repeat(one, N_ENVS, axis=0)
 
@@ -135,10 +137,12 @@ def breakdown(model: RewardModel, n: int) -> dict[str, float]:
 
 
 MODELS = {
-    "bundled": "bundled DREX-HalfCheetah-v0: Sub/Mul normalisation, Gemm 17-1, tanh, +1 "
-               "(the improved preset's linear reward)",
+    "bundled": "bundled DREX-HalfCheetah-v0: Sub/Div normalisation, Gemm 17-1, tanh, +1 "
+               "(the improved preset's linear reward), with the default backend",
+    "bundled_onnxruntime": "the same net on onnxruntime (`backend=\"onnxruntime\"`)",
     "mlp": "Sub/Mul normalisation, Gemm-Tanh 17-256-256-1, tanh output (the paper's size)",
 }  # fmt: skip
+BACKENDS = {"bundled": "auto", "bundled_onnxruntime": "onnxruntime", "mlp": "auto"}
 
 
 def measure(repeats: int, single_steps: int, vector_steps: int, which: str = "bundled") -> dict:
@@ -148,7 +152,7 @@ def measure(repeats: int, single_steps: int, vector_steps: int, which: str = "bu
                                   hidden=(256, 256))  # fmt: skip
         else:
             path = gym_drex.store.get_model("DREX-HalfCheetah-v0").path
-        model = RewardModel.load(path)
+        model = RewardModel.load(path, backend=BACKENDS[which])
         rng = np.random.default_rng(0)
         single_actions = rng.uniform(-1, 1, (single_steps, 6)).astype(np.float32)
         vector_actions = rng.uniform(-1, 1, (vector_steps, N_ENVS, 6)).astype(np.float32)
@@ -181,6 +185,7 @@ def measure(repeats: int, single_steps: int, vector_steps: int, which: str = "bu
         "env_id": ENV_ID,
         "num_envs": N_ENVS,
         "model": MODELS[which],
+        "backend": model.backend,
         "repeats": repeats,
         "single_steps": single_steps,
         "vector_steps": vector_steps,
@@ -218,16 +223,17 @@ def markdown(results: dict[str, dict]) -> str:
         for label, k, t in (("single env", "single", 0.90),
                             (f"{res['num_envs']}-env SyncVectorEnv", "vector", 0.97)):  # fmt: skip
             r = res["ratio_" + k]
-            rows.append(f"| {which} | {label} | {med[k + '_bare']:.0f} | "
-                        f"{med[k + '_wrapped']:.0f} | **{r:.3f}x** | >= {t:.2f}x ({ok(r, t)}) |")
-    table = "\n".join(["| reward net | setting | bare steps/s | wrapped steps/s | ratio | target |",
-                       "|---|---|---:|---:|---:|---|", *rows])  # fmt: skip
+            rows.append(f"| {which} | {res.get('backend', 'onnxruntime')} | {label} | "
+                        f"{med[k + '_bare']:.0f} | {med[k + '_wrapped']:.0f} | **{r:.3f}x** | "
+                        f">= {t:.2f}x ({ok(r, t)}) |")
+    table = "\n".join(["| reward net | backend | setting | bare steps/s | wrapped steps/s | "
+                       "ratio | target |", "|---|---|---|---:|---:|---:|---|", *rows])  # fmt: skip
     names = list(results)
     part_rows = [
         ("HalfCheetah-v5 step (with gym.make's wrappers)", "env_step_us"),
         ("the same step, wrapped", "wrapped_step_us"),
         ("`InferenceSession.run`, batch 1", "session_run_1_us"),
-        ("`RewardModel.reward_one` alone, hot caches (buffers bound once)", "reward_one_us"),
+        ("`RewardModel.reward_one` alone, hot caches", "reward_one_us"),
         ("`reward_one` between MuJoCo steps (step + reward_one - step)", None),
         ("wrapper bookkeeping (wrapped step - (step + reward_one))", "other"),
         ("`InferenceSession.run`, batch 8", "session_run_8_us"),
@@ -277,11 +283,13 @@ Where the time goes (median microseconds per call):
 
 Reading: the wrapper's own Python (the extra `step` frame, flattening, the `info`
 entry) costs a few microseconds a step (the bookkeeping row is a difference of two
-medians, so it is within this machine's noise); the rest is onnxruntime. For the 2x256 MLP,
-inference between two MuJoCo steps costs more than the same call with hot caches: the
-net's ~280 KB of float32 weights are out of L1 after the simulator has run. The
-linear net's 17 weights are not, and its call is mostly onnxruntime's fixed cost. On
-this 2-core machine run-to-run noise is several percent, so ratios move
+medians, so it is within this machine's noise). On onnxruntime the rest is its fixed
+cost per call, larger between two MuJoCo steps than with hot caches; the linear net's
+folded numpy form (the default backend for it) is one `numpy.dot` and a `math.tanh`.
+The `InferenceSession.run` rows time the onnxruntime session in every column. For the
+2x256 MLP, inference between two MuJoCo steps costs more than the same call with hot
+caches: the net's ~280 KB of float32 weights are out of L1 after the simulator has
+run. On this 2-core machine run-to-run noise is several percent, so ratios move
 between runs; they are ratios of medians of alternating bare and wrapped runs, so
 load hits both sides alike.
 {END}
@@ -306,13 +314,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--single-steps", type=int, default=10000)
     parser.add_argument("--vector-steps", type=int, default=1500)
     parser.add_argument("--quick", action="store_true", help="tiny run; write nothing")
-    parser.add_argument("--model", choices=["both", *MODELS], default="both")
+    parser.add_argument("--model", choices=["all", *MODELS], default="all")
     args = parser.parse_args(argv)
     if args.quick:
         args.repeats, args.single_steps, args.vector_steps = 2, 300, 30
     if args.repeats < 5 and not args.quick:
         parser.error(f"`--repeats` should be at least 5. Received {args.repeats}")
-    which = list(MODELS) if args.model == "both" else [args.model]
+    which = list(MODELS) if args.model == "all" else [args.model]
     results = {w: measure(args.repeats, args.single_steps, args.vector_steps, w) for w in which}
     for w, res in results.items():
         keys = ("median_steps_per_s", "ratio_single", "ratio_vector", "breakdown_us")

@@ -4,6 +4,17 @@ A model is a ``.onnx`` file, or a folder holding ``model.onnx`` and ``card.json`
 ONNX graph and its ``metadata_props`` follow :mod:`gym_drex._format`. Nothing here
 imports torch.
 
+Backends: onnxruntime loads and checks every model. Where the graph is an affine map
+with tanh outputs (the improved preset's net and every bundled model), the rewards
+are computed by :mod:`gym_drex._affine` instead, a folded numpy form of the same graph
+that skips onnxruntime's fixed cost per call (the wrapper's overhead on a MuJoCo step
+falls from about 20% to a few percent). It is used only after it agrees with
+onnxruntime on a probe batch at load time; it computes in float64, so its rewards
+differ from onnxruntime's float32 ones by about 1e-6 (enough for a PPO run to take
+another path than with onnxruntime, though not another kind of path). ``backend=``
+(or the ``GYM_DREX_REWARD_BACKEND`` environment variable) picks one: ``"auto"`` (the
+default), ``"onnxruntime"`` or ``"numpy"``.
+
 Non-finite rewards: a model whose output is NaN or infinite for an all-zero input is
 refused at load time, and any NaN or infinite reward computed later raises a
 ``ValueError`` that names the model and the offending rows. A silent replacement
@@ -24,6 +35,7 @@ import numpy as np
 import onnxruntime as ort
 from gymnasium import spaces
 
+from gym_drex._affine import AffineTanh, compile_affine
 from gym_drex._format import (
     CARD_FILENAME,
     FORMAT_VERSION,
@@ -34,9 +46,14 @@ from gym_drex._format import (
     spaces_compatible,
 )
 
-__all__ = ["RewardModel", "session_options"]
+__all__ = ["RewardModel", "session_options", "BACKENDS", "BACKEND_ENV"]
 
 _PREFIX = "gym_drex."
+
+#: The values of ``RewardModel.load(backend=...)``.
+BACKENDS = ("auto", "onnxruntime", "numpy")
+#: The environment variable that sets the default backend (``"auto"`` when unset).
+BACKEND_ENV = "GYM_DREX_REWARD_BACKEND"
 
 
 def session_options() -> ort.SessionOptions:
@@ -93,6 +110,8 @@ class RewardModel:
         obs_space: :func:`~gym_drex._format.space_to_json` of the observation space
             the model was fit on, or None when unknown.
         act_space: the same for the action space, or None.
+        backend: what computes the rewards: ``"numpy"`` (the folded affine-tanh
+            form, checked against onnxruntime at load) or ``"onnxruntime"``.
 
     Example:
         >>> import tempfile, pathlib
@@ -153,14 +172,21 @@ class RewardModel:
         self._feed1 = {obs_name: self._obs1}
         if act_name is not None:
             self._feed1[act_name] = self._act1
+        self._fast: AffineTanh | None = None
+        self.backend = "onnxruntime"
+        self._backend_request = "auto"
 
     # ----------------------------------------------------------------- loading
     @classmethod
-    def load(cls, path: str | os.PathLike) -> RewardModel:
+    def load(cls, path: str | os.PathLike, *, backend: str | None = None) -> RewardModel:
         """Load a ``.onnx`` file or a model folder (``model.onnx`` + ``card.json``).
 
         Args:
             path: the file or folder.
+            backend: ``"auto"`` (the folded numpy form where the graph is an affine map
+                with tanh outputs and agrees with onnxruntime, else onnxruntime),
+                ``"onnxruntime"``, or ``"numpy"`` (an error where it cannot be used).
+                None reads ``GYM_DREX_REWARD_BACKEND``, default ``"auto"``.
 
         Returns:
             The model, with a session built by :func:`session_options`.
@@ -170,16 +196,20 @@ class RewardModel:
             >>> from gym_drex.testing import write_model_folder
             >>> folder = write_model_folder(pathlib.Path(tempfile.mkdtemp()) / "cheetah")
             >>> model = RewardModel.load(folder)
-            >>> model.id, model.card["metrics"]["pearson"]
-            ('DREX-HalfCheetah-v0', 0.8)
+            >>> model.id, model.card["metrics"]["pearson"], model.backend
+            ('DREX-HalfCheetah-v0', 0.8, 'numpy')
+            >>> RewardModel.load(folder, backend="onnxruntime").backend
+            'onnxruntime'
 
         Raises:
             FileNotFoundError: if ``path`` or the folder's ``model.onnx`` is missing.
             ValueError: if the file is not ONNX, its metadata has an unknown format
                 version or contradicts the graph, the graph does not look like a
                 reward model, ``card.json`` is unreadable or its sha256 does not
-                match, or the model returns NaN/inf for an all-zero input.
+                match, or the model returns NaN/inf for an all-zero input; for an unknown
+                ``backend``, or ``"numpy"`` for a graph it cannot compute.
         """
+        backend = _backend_choice(backend)
         path = Path(path).expanduser()
         if not path.exists():
             raise FileNotFoundError(
@@ -215,8 +245,61 @@ class RewardModel:
             if isinstance(card.get("env_kwargs"), dict):
                 kwargs["env_kwargs"] = card["env_kwargs"]
         model = cls(session, path=path, onnx_path=onnx_path, metadata=metadata, card=card, **kwargs)
+        model._backend_request = backend
+        if backend != "onnxruntime":
+            model._use_affine(onnx_path.read_bytes(), required=backend == "numpy")
         model._probe()
         return model
+
+    def _use_affine(self, data: bytes, *, required: bool) -> None:
+        """Switch to the folded numpy form if the graph folds and agrees with onnxruntime
+        on a probe batch (zeros and normal rows at two scales)."""
+        fast = compile_affine(data, self._obs_name, self._act_name, self.obs_dim, self.act_dim,
+                              self._outputs[0])  # fmt: skip
+        why = "its graph is not an affine map with tanh outputs"
+        if fast is not None:
+            rng = np.random.default_rng(0)
+
+            def rows(d: int) -> np.ndarray:
+                x = [np.zeros((1, d)), rng.normal(0, 1, (31, d)), rng.normal(0, 10, (32, d))]
+                return np.concatenate(x).astype(np.float32)
+
+            obs = rows(self.obs_dim)  # float32: what onnxruntime is fed
+            act = rows(self.act_dim) if self._act_name is not None else None
+            feed = {self._obs_name: obs}
+            if act is not None:
+                feed[self._act_name] = act
+            want = np.asarray(self._infer(feed), np.float64).reshape(-1)
+            with np.errstate(all="ignore"):  # a broken model's inf/NaN: _probe names it
+                same = self._agrees(fast, obs, act, want)
+            if same:
+                self._fast, self.backend = fast, "numpy"
+                return
+            why = "its folded form disagrees with onnxruntime on the probe batch"
+        if required:
+            raise ValueError(
+                f"`backend` 'numpy' cannot compute {str(self.path)!r}: {why}; use 'auto' "
+                f"or 'onnxruntime'"
+            )
+
+    @staticmethod
+    def _agrees(fast: AffineTanh, obs: np.ndarray, act: np.ndarray | None,
+                want: np.ndarray) -> bool:  # fmt: skip
+        """Whether ``fast`` gives onnxruntime's rewards ``want`` on ``obs`` (and ``act``),
+        through both its batch and its one-row call. onnxruntime sums in float32, so the
+        tolerance scales with the size of the terms summed."""
+        got = fast.batch(obs, act).astype(np.float64)
+        if want.shape != got.shape:
+            return False
+        tol = 1e-5 * (1.0 + np.abs(want) + fast.magnitude(obs, act))
+        nan = np.isnan(got) & np.isnan(want)
+        if not np.all((np.abs(got - want) <= tol) | nan):
+            return False
+        for i in range(4):
+            v = fast.one(obs[i].astype(np.float64), None if act is None else act[i])
+            if v is None or not (abs(v - want[i]) <= tol[i] or (math.isnan(v) and nan[i])):
+                return False
+        return True
 
     def _probe(self) -> None:
         act = self._act1 if self.uses_action else None
@@ -266,6 +349,13 @@ class RewardModel:
                     f"`act` should have shape ({n}, {self.act_dim}) to match `obs`. "
                     f"Received {act.shape}"
                 )
+        else:
+            act = None
+        if self._fast is not None:
+            out = self._fast.batch(_as_float(obs), None if act is None else _as_float(act))
+            if not np.isfinite(out).all():
+                self._raise_nonfinite(np.flatnonzero(~np.isfinite(out)), out)
+            return out
         bound = self._batches.get(n)
         if bound is None and 1 < n and len(self._batches) < _MAX_BOUND_BATCHES:
             bound = self._bind(n)  # a vector env calls with the same n every step
@@ -313,6 +403,13 @@ class RewardModel:
         Raises:
             ValueError: for a wrong shape, a missing ``act``, or a NaN/inf reward.
         """
+        if self._fast is not None:
+            value = self._fast.one(obs, act)
+            if value is not None:  # None: a shape or type the slow path checks and names
+                if not abs(value) <= _F32_MAX:  # NaN, inf, or inf as a float32 reward
+                    with np.errstate(over="ignore"):
+                        self._raise_nonfinite(np.array([0]), np.array([value], np.float32))
+                return value
         try:
             self._obs1[0] = obs
         except (ValueError, TypeError):
@@ -428,16 +525,38 @@ class RewardModel:
     def __reduce__(self) -> tuple:
         # A session cannot be pickled; rebuild from the file (multiprocessing only;
         # gym-drex never stores models as pickles).
-        return (type(self).load, (str(self.path),))
+        return (_load_again, (type(self), str(self.path), self._backend_request))
 
     def __repr__(self) -> str:
         return (
             f"RewardModel({str(self.path)!r}, id={self.id!r}, env_id={self.env_id!r}, "
-            f"obs_dim={self.obs_dim}, act_dim={self.act_dim})"
+            f"obs_dim={self.obs_dim}, act_dim={self.act_dim}, backend={self.backend!r})"
         )
 
 
+def _load_again(cls: type, path: str, backend: str) -> RewardModel:
+    return cls.load(path, backend=backend)
+
+
+def _backend_choice(backend: str | None) -> str:
+    if backend is None:
+        env = os.environ.get(BACKEND_ENV)
+        if env is None or env == "":
+            return "auto"
+        if env not in BACKENDS:
+            raise ValueError(f"`{BACKEND_ENV}` should be one of {BACKENDS}. Received {env!r}")
+        return env
+    if backend not in BACKENDS:
+        raise ValueError(f"`backend` should be one of {BACKENDS} or None. Received {backend!r}")
+    return backend
+
+
+def _as_float(x: np.ndarray) -> np.ndarray:
+    return x if x.dtype.kind == "f" else x.astype(np.float64)
+
+
 _MAX_BOUND_BATCHES = 4
+_F32_MAX = float(np.finfo(np.float32).max)
 
 
 class _Bound(NamedTuple):

@@ -63,6 +63,7 @@ def test_train_policy_record(pendulum_model, tmp_path):
     assert ev["episodes"] == 2 and len(ev["true_returns"]) == 2 and len(ev["learned_returns"]) == 2
     assert rec["variant"] == "learned" and rec["ppo"]["source"].startswith("rl-zoo3")
     assert rec["reward_card"]["id"] == "DREX-Pendulum-v0" and rec["reward_card"]["fit_config"]
+    assert rec["reward_card"]["backend"] == "onnxruntime"  # tiny_config: a 32x32 hidden net
     for k in ("gym_drex", "gymnasium", "stable_baselines3", "torch"):
         assert k in rec["versions"]
     with pytest.raises(ValueError, match="`timesteps`"):

@@ -269,14 +269,17 @@ def resolve_target(
 
 
 def _card_summary(reward_model: str | None) -> dict[str, Any] | None:
-    """The reward model's id, sha256, fit config and metrics, for the train record."""
+    """The reward model's id, sha256, fit config and metrics, and the backend that
+    computes it (see :mod:`gym_drex.reward_model`), for the train record."""
     if reward_model is None:
         return None
     from gym_drex.reward_model import RewardModel
 
-    card = RewardModel.load(reward_model).card or {}
+    model = RewardModel.load(reward_model)
+    card = model.card or {}
     keys = ("id", "sha256", "fit_config", "metrics", "gym_drex_version")
-    return {k: card.get(k) for k in keys}
+    # The backend the env's wrapper uses too (the same default applies to both loads).
+    return {**{k: card.get(k) for k in keys}, "backend": model.backend}
 
 
 def evaluate_policy(

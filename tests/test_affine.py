@@ -1,0 +1,156 @@
+"""Tests of gym_drex/_affine.py: the folded numpy form of affine-tanh reward graphs,
+and RewardModel's choice between it and onnxruntime."""
+
+import pickle
+
+import numpy as np
+import onnxruntime as ort
+import pytest
+
+from gym_drex import _affine
+from gym_drex._affine import compile_affine, read_graph
+from gym_drex.reward_model import BACKEND_ENV, RewardModel
+from gym_drex.store import bundled_models_dir
+from gym_drex.testing import make_linear_model, make_mlp_model
+
+torch = pytest.importorskip("torch")
+from gym_drex.training.export import save_onnx, to_onnx  # noqa: E402
+from gym_drex.training.reward_net import RewardEnsemble, RewardNet  # noqa: E402
+
+
+def _ort(path, obs, act=None):
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    feed = {"obs": obs.astype(np.float32)}
+    if act is not None:
+        feed["act"] = act.astype(np.float32)
+    return sess.run(None, feed)[0].reshape(-1)
+
+
+def _exported(tmp_path, *, members=1, act_dim=0, outputs=("tanh",), scale=1.0, seed=0):
+    """A model the way `gym-drex fit` writes it: normalisation, linear nets, their
+    mean, the offset and the output scale (``outputs`` cycles over the members)."""
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    nets = []
+    for m in range(members):
+        d = 5 + act_dim
+        nets.append(RewardNet(5, act_dim, hidden=(), output=outputs[m % len(outputs)],
+                              mean=rng.normal(0, 2, d), std=rng.uniform(0.1, 3, d)))  # fmt: skip
+    model = RewardEnsemble(nets, offset=float(rng.normal()))
+    meta = {"obs_dim": 5, "act_dim": act_dim, "uses_action": "true" if act_dim else "false"}
+    path = tmp_path / f"m{seed}.onnx"
+    save_onnx(to_onnx(model, meta, scale=scale), path)
+    return path
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {},
+        {"members": 3},
+        {"members": 3, "outputs": ("tanh", "linear")},
+        {"members": 2, "outputs": ("linear",)},
+        {"act_dim": 2},
+        {"members": 2, "act_dim": 3, "scale": -2.5},
+    ],
+)
+def test_exported_graphs_fold_and_agree_with_onnxruntime(tmp_path, kw):
+    path = _exported(tmp_path, **kw)
+    act_dim = kw.get("act_dim", 0)
+    fast = compile_affine(path.read_bytes(), "obs", "act" if act_dim else None, 5, act_dim)
+    assert fast is not None
+    rng = np.random.default_rng(1)
+    obs = rng.normal(0, 3, (200, 5))
+    act = rng.normal(0, 1, (200, act_dim)) if act_dim else None
+    want = _ort(path, obs, act)
+    np.testing.assert_allclose(fast.batch(obs, act), want, rtol=1e-5, atol=1e-5)
+    for i in range(5):
+        one = fast.one(obs[i], None if act is None else act[i])
+        assert isinstance(one, float) and abs(one - want[i]) < 1e-5
+    # Identity terms are merged into one: a mixed ensemble has its tanh terms plus one.
+    n_tanh = sum(o == "tanh" for o in
+                 [kw.get("outputs", ("tanh",))[m % len(kw.get("outputs", ("tanh",)))]
+                  for m in range(kw.get("members", 1))])  # fmt: skip
+    assert fast.terms == n_tanh + (n_tanh < kw.get("members", 1))
+
+
+@pytest.mark.parametrize("folder", ["halfcheetah", "hopper", "walker2d", "ant"])
+def test_bundled_linear_models_use_numpy(folder):
+    path = bundled_models_dir() / folder
+    fast, slow = RewardModel.load(path), RewardModel.load(path, backend="onnxruntime")
+    assert (fast.backend, slow.backend) == ("numpy", "onnxruntime")
+    obs = np.random.default_rng(0).normal(0, 1, (64, fast.obs_dim))
+    np.testing.assert_allclose(fast(obs), slow(obs), rtol=1e-5, atol=1e-4)
+    assert abs(fast.reward_one(obs[0]) - slow.reward_one(obs[0])) < 1e-4
+
+
+def test_graphs_with_a_hidden_layer_stay_on_onnxruntime(tmp_path):
+    mlp = make_mlp_model(tmp_path / "mlp.onnx", hidden=(8,))
+    assert compile_affine(mlp.read_bytes(), "obs", None, 17, 0) is None
+    assert RewardModel.load(mlp).backend == "onnxruntime"
+    relu = tmp_path / "relu.onnx"
+    net = RewardNet(4, hidden=(6,), mean=np.zeros(4), std=np.ones(4))
+    save_onnx(to_onnx(RewardEnsemble([net]), {"obs_dim": 4}), relu)
+    assert compile_affine(relu.read_bytes(), "obs", None, 4, 0) is None
+    with pytest.raises(ValueError, match=r"`backend` 'numpy' cannot compute .*not an affine"):
+        RewardModel.load(mlp, backend="numpy")
+    assert RewardModel.load(bundled_models_dir() / "pointmaze_umaze_dense").backend == (
+        "onnxruntime"
+    )  # its reward net is a 2x256 MLP
+
+
+def test_unreadable_bytes_are_not_folded():
+    for data in (b"", b"\xff\xff\xff", b"\x3a\x05abc"):
+        assert compile_affine(data, "obs", None, 3, 0) is None
+    with pytest.raises(ValueError, match="cannot fold this ONNX graph"):
+        read_graph(b"\x3a\x7f")  # a graph field longer than the data
+
+
+def test_a_fold_that_disagrees_is_not_used(tmp_path, monkeypatch):
+    path = make_linear_model(tmp_path / "m.onnx", obs_dim=3)
+    good = compile_affine(path.read_bytes(), "obs", None, 3, 0)
+    good._t += 0.01  # a folding bug, as the check at load would see it
+    monkeypatch.setattr("gym_drex.reward_model.compile_affine", lambda *a, **k: good)
+    assert RewardModel.load(path).backend == "onnxruntime"
+    with pytest.raises(ValueError, match="disagrees with onnxruntime"):
+        RewardModel.load(path, backend="numpy")
+
+
+def test_backend_choice_and_its_environment_variable(tmp_path, monkeypatch):
+    path = make_linear_model(tmp_path / "m.onnx", obs_dim=3)
+    assert RewardModel.load(path).backend == "numpy"
+    monkeypatch.setenv(BACKEND_ENV, "onnxruntime")
+    model = RewardModel.load(path)
+    assert model.backend == "onnxruntime" and "backend='onnxruntime'" in repr(model)
+    assert pickle.loads(pickle.dumps(RewardModel.load(path, backend="numpy"))).backend == "numpy"
+    monkeypatch.setenv(BACKEND_ENV, "gpu")
+    with pytest.raises(ValueError, match=rf"`{BACKEND_ENV}` should be one of .*'gpu'"):
+        RewardModel.load(path)
+    with pytest.raises(ValueError, match=r"`backend` should be one of .*Received 'fast'"):
+        RewardModel.load(path, backend="fast")
+
+
+def test_one_row_errors_are_the_slow_paths(tmp_path):
+    """Shapes the fast path cannot take fall through to the checks that name them."""
+    model = RewardModel.load(make_linear_model(tmp_path / "m.onnx", obs_dim=3, act_dim=1))
+    assert model.backend == "numpy"
+    with pytest.raises(ValueError, match=r"`obs` should have shape \(3,\)"):
+        model.reward_one(np.zeros(4), np.zeros(1))
+    with pytest.raises(ValueError, match="`act` should be given"):
+        model.reward_one(np.zeros(3))
+    # A (1, 3) row is what the onnxruntime path accepted too.
+    assert model.reward_one(np.ones((1, 3)), np.ones(1)) == pytest.approx(
+        model.reward_one(np.ones(3), np.ones(1)), abs=1e-6
+    )
+    # Integer rows are cast, as onnxruntime's path casts them.
+    assert model(np.ones((2, 3), np.int64), np.ones((2, 1), np.int64)).dtype == np.float32
+
+
+def test_the_module_reads_onnx_without_the_onnx_package(monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "onnx", None)  # importing it now fails
+    path = bundled_models_dir() / "halfcheetah" / "model.onnx"
+    nodes, inits = _affine.read_graph(path.read_bytes())
+    assert [n.op for n in nodes][:3] == ["Sub", "Div", "Gemm"]
+    assert nodes[2].attrs == {"transB": 1} and inits["m0_w0"].shape == (1, 17)
