@@ -383,6 +383,7 @@ class AffineTanh:
         self._obs_w = np.ascontiguousarray(A[:obs_dim])
         self._act_w = np.ascontiguousarray(A[obs_dim:]) if A.shape[0] > obs_dim else None
         self._c, self._g, self._u, self._t = c, g, u, float(t)
+        self._bounded = bool(g.all()) and float(np.abs(u).sum()) + abs(self._t) < 1e38
         if self.terms == 1:  # the common case: plain floats, math.tanh
             self._w1 = self._obs_w[:, 0].copy()
             self._a1 = None if self._act_w is None else self._act_w[:, 0].copy()
@@ -448,16 +449,28 @@ class AffineTanh:
             >>> compile_affine(p.read_bytes(), "obs", None, 2, 0).batch(np.ones((3, 2)))
             array([3., 3., 3.], dtype=float32)
         """
-        z = obs @ self._obs_w
-        if self._act_w is not None:
-            z += act @ self._act_w
-        z += self._c
-        if self._g.all():
-            np.tanh(z, out=z)
-        elif self._g.any():
-            z[:, self._g] = np.tanh(z[:, self._g])
-        out = z @ self._u
-        out += self._t
+        if self.terms == 1:
+            out = np.dot(obs, self._w1)
+            if self._a1 is not None:
+                out += np.dot(act, self._a1)
+            out += self._c1
+            if self._tanh1:
+                np.tanh(out, out=out)
+            out *= self._u1
+            out += self._t
+        else:
+            z = obs @ self._obs_w
+            if self._act_w is not None:
+                z += act @ self._act_w
+            z += self._c
+            if self._g.all():
+                np.tanh(z, out=z)
+            elif self._g.any():
+                z[:, self._g] = np.tanh(z[:, self._g])
+            out = z @ self._u
+            out += self._t
+        if self._bounded:  # tanh terms only: the cast cannot overflow
+            return out.astype(np.float32)
         with np.errstate(over="ignore"):  # beyond float32's range: inf, as onnxruntime's
             return out.astype(np.float32)
 
