@@ -221,7 +221,8 @@ def test_cli(model_store, src, capsys, tmp_path, monkeypatch):
     assert main(["models", "list", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["source"] == "user"
     assert main(["models", "info", ID]) == 0
-    assert json.loads(capsys.readouterr().out)["metrics"]["pearson"] == 0.8
+    info = json.loads(capsys.readouterr().out)
+    assert info["metrics"]["pearson"] == 0.8 and info["backend"] == "numpy"  # a linear net
     assert main(["models", "install", str(src)]) == 1
     assert "already installed" in capsys.readouterr().err
     assert main(["models", "info", "DREX-Nope-v0"]) == 1

@@ -31,7 +31,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     sub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
     ls = sub.add_parser("list", help="id, env, source, correlation and size of every model")
     ls.add_argument("--json", action="store_true", help="print JSON lines instead of a table")
-    info = sub.add_parser("info", help="print a model's card.json")
+    info = sub.add_parser("info", help="print a model's card.json, its path, source and backend")
     info.add_argument("model_id", metavar="ID")
     inst = sub.add_parser(
         "install",
@@ -117,8 +117,12 @@ def run(args: argparse.Namespace) -> int:
                   file=out)
         return 0
     if args.action == "info":
+        from gym_drex.reward_model import RewardModel
+
         entry = store.get_model(args.model_id)
-        card = {"path": str(entry.path), "source": entry.source, **entry.card}
+        backend = RewardModel.load(entry.path).backend  # what gym.make will compute it with
+        card = {"path": str(entry.path), "source": entry.source, "backend": backend,
+                **entry.card}  # fmt: skip
         print(json.dumps(card, indent=2), file=out)
         return 0
     if args.action == "install":
