@@ -120,11 +120,10 @@ def _tensor(buf: bytes) -> tuple[str, np.ndarray]:
                 raise _Unsupported("tensor data in the wrong field")
             if field == 7:
                 values += _packed_varints(wire, value)
-            elif field == 4:
-                fmt = "<f"
-                values += [x[0] for x in struct.iter_unpack(fmt, value)] if wire in (2, 5) else []
+            elif wire not in ((2, 5) if field == 4 else (2, 1)):  # packed, or one value
+                raise _Unsupported(f"tensor field {field} with wire type {wire}")
             else:
-                values += [x[0] for x in struct.iter_unpack("<d", value)]
+                values += [x[0] for x in struct.iter_unpack("<f" if field == 4 else "<d", value)]
         arr = np.asarray(values, dtype=dtype)
     if arr.size != count:
         raise _Unsupported("tensor size does not match its dims")

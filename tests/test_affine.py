@@ -154,3 +154,41 @@ def test_the_module_reads_onnx_without_the_onnx_package(monkeypatch):
     nodes, inits = _affine.read_graph(path.read_bytes())
     assert [n.op for n in nodes][:3] == ["Sub", "Div", "Gemm"]
     assert nodes[2].attrs == {"transB": 1} and inits["m0_w0"].shape == (1, 17)
+
+
+@pytest.mark.parametrize("raw", [True, False])
+def test_tensors_stored_as_typed_fields_are_read(raw):
+    """Exporters write weights as raw bytes or as float/double/int64 fields: both."""
+    from onnx import TensorProto, helper
+
+    def tensor(name, kind, dtype, values):
+        arr = np.asarray(values, dtype)
+        vals = arr.astype(arr.dtype.newbyteorder("<")).tobytes() if raw else arr.reshape(-1)
+        return helper.make_tensor(name, kind, list(arr.shape), vals, raw=raw)
+
+    def model(weight_type, weight_dtype, first=()):
+        inits = [
+            tensor("W", weight_type, weight_dtype, [[0.5], [-1.25], [2.0]]),
+            tensor("B", TensorProto.FLOAT, np.float32, [0.25]),
+            tensor("S", TensorProto.INT64, np.int64, [-1]),
+        ]
+        w = "W32" if first else "W"
+        nodes = [*first, helper.make_node("Gemm", ["obs", w, "B"], ["z"], alpha=2.0, beta=-1.0),
+                 helper.make_node("Reshape", ["z", "S"], ["reward"])]  # fmt: skip
+        graph = helper.make_graph(
+            nodes, "g", [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["N", 3])],
+            [helper.make_tensor_value_info("reward", TensorProto.FLOAT, ["N"])],
+            initializer=inits,
+        )  # fmt: skip
+        proto = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+        return proto.SerializeToString()
+
+    cast = (helper.make_node("Cast", ["W"], ["W32"], to=TensorProto.FLOAT),)
+    data = model(TensorProto.DOUBLE, np.float64, cast)
+    _, tensors = read_graph(data)
+    assert tensors["W"].tolist() == [[0.5], [-1.25], [2.0]]
+    assert tensors["B"].tolist() == [0.25] and tensors["S"].tolist() == [-1]
+    assert compile_affine(data, "obs", None, 3, 0) is None  # Cast is not folded
+    fast = compile_affine(model(TensorProto.FLOAT, np.float32), "obs", None, 3, 0)
+    x = np.array([[1.0, 2.0, 3.0]])
+    assert fast.batch(x).tolist() == [2.0 * (0.5 - 2.5 + 6.0) - 0.25]
