@@ -499,19 +499,23 @@ def _table_selected(d: _Data, lines: list[str]) -> None:
         final.append(_score(r))
         chosen.append(float(kept))
     lines += _table(header, body)
-    lines += ["", "Averages over seeds (std/mean in brackets):", ""]
+    lines += ["", "Averages over seeds (std/mean; multiple of the demonstrator's average):", ""]
     avg_rows = []
     for (env, steps, variant, noise), (final, chosen) in sorted(
         by_group.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2], str(kv[0][3]))
     ):
+        demos = d.demo_returns(env)
+        demo = float(np.mean(demos)) if demos else None
         cells = []
         for values in (final, chosen):
             st = _stats(values)
-            cv = _ratio(st["std"], st["avg"])
-            cells.append(_num(st["avg"]) + (f" ({cv:.2f})" if cv is not None else ""))
+            notes = [f"{x:.2f}" for x in (st["cv"],) if x is not None]
+            notes += [f"{x:.2f}x" for x in (_ratio(st["avg"], demo),) if x is not None]
+            cells.append(_num(st["avg"]) + (f" ({'; '.join(notes)})" if notes else ""))
         avg_rows.append([d.label(env, steps), variant + (f" ({noise})" if noise else ""),
                          str(len(final)), *cells])  # fmt: skip
-    lines += _table(["env", "variant", "seeds", "final policy", "kept policy"], avg_rows)
+    lines += _table(["env", "variant", "seeds", "final policy", "kept policy"], avg_rows,
+                    align="llrrr")  # fmt: skip
     lines.append("")
 
 
