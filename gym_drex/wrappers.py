@@ -132,7 +132,8 @@ class LearnedRewardVectorWrapper(VectorWrapper):
     * ``DISABLED``: rewards are computed on the returned observations.
 
     ``info["original_env_rew"]`` holds the env's own rewards (with an all-true
-    ``info["_original_env_rew"]`` mask, following the vector-info convention).
+    ``info["_original_env_rew"]`` mask, following the vector-info convention; one
+    read-only array, shared by every step).
 
     Args:
         env: the vector env to wrap.
@@ -180,6 +181,9 @@ class LearnedRewardVectorWrapper(VectorWrapper):
             _batch_flattener(env.single_action_space, n) if reward_model.uses_action else None
         )
         self._resetting = np.zeros(n, dtype=bool)  # NEXT_STEP: sub-envs that reset this step
+        # The info mask is the same every step: one read-only array, not one per step.
+        self._all_true = np.ones(n, dtype=bool)
+        self._all_true.flags.writeable = False
 
     def reset(
         self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
@@ -226,8 +230,9 @@ class LearnedRewardVectorWrapper(VectorWrapper):
         acts = None if self._flat_act is None else self._flat_act(actions)
         rewards = self.reward_model(flat, acts).astype(np.float64)
         if self.autoreset_mode is AutoresetMode.NEXT_STEP:
-            rewards[self._resetting] = 0.0
+            if self._resetting.any():
+                rewards[self._resetting] = 0.0
             self._resetting = np.logical_or(terminations, truncations)
         info[ORIGINAL_REWARD_KEY] = env_rewards
-        info["_" + ORIGINAL_REWARD_KEY] = np.ones(self.num_envs, dtype=bool)
+        info["_" + ORIGINAL_REWARD_KEY] = self._all_true
         return obs, rewards, terminations, truncations, info

@@ -151,7 +151,8 @@ def test_vector_matches_per_env_wrapping(cartpole_act_model, mode):
             np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7)
         assert a[1].dtype == np.float64
         env_rew = a[4]["original_env_rew"]
-        assert env_rew.shape == (N_ENVS,) and a[4]["_original_env_rew"].all()
+        mask = a[4]["_original_env_rew"]
+        assert env_rew.shape == (N_ENVS,) and mask.all() and not mask.flags.writeable
         ended = np.logical_or(a[2], a[3])
         want = b[4].get("original_env_rew", np.zeros(N_ENVS)).copy()
         if mode is AutoresetMode.SAME_STEP and ended.any():  # the step's info is final_info
