@@ -62,11 +62,12 @@ def test_committed_grids_load():
     for c in hc.cells():
         assert hc.fit_config(c) == {**t2.fit_config(c), "still_pose_level": 0.8}
     # Policy selection: table2_sb3's and hopper_still_sb3's improved cells, same fits.
-    for name, like in (("hopper_select_sb3", sb3), ("hopper_still_select_sb3", still)):
+    for name, like in (("hopper_select_sb3", sb3), ("hopper_still_select_sb3", still),
+                       ("halfcheetah_select", t2)):
         sel = load_grid(GRIDS / f"{name}.toml")
-        assert (sel.select_every, sel.select_episodes, sel.ppo) == (50_000, 5, "sb3")
+        assert (sel.select_every, sel.select_episodes, sel.ppo) == (50_000, 5, like.ppo)
         assert {c.key for c in sel.cells()} == {
-            c.key for c in like.cells() if c.variant == "improved"}
+            c.key for c in like.cells() if c.variant == "improved" and c.env_id in sel.envs}
         for c in sel.cells():
             assert sel.fit_config(c) == like.fit_config(c)
 
