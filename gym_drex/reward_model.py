@@ -5,10 +5,10 @@ ONNX graph and its ``metadata_props`` follow :mod:`gym_drex._format`. Nothing he
 imports torch.
 
 Backends: onnxruntime loads and checks every model. Where the graph is an affine map
-with tanh outputs (the improved preset's net and every bundled model), the rewards
-are computed by :mod:`gym_drex._affine` instead, a folded numpy form of the same graph
-that skips onnxruntime's fixed cost per call (the wrapper's overhead on a MuJoCo step
-falls from about 20% to a few percent). It is used only after it agrees with
+with tanh outputs (the improved preset's linear net: the bundled models but
+PointMaze's MLP), the rewards are computed by :mod:`gym_drex._affine` instead, a
+folded numpy form of the same graph that skips onnxruntime's fixed cost per call (the
+wrapper's overhead on a HalfCheetah step falls from about 20% to about 4%). It is used only after it agrees with
 onnxruntime on a probe batch at load time; it computes in float64, so its rewards
 differ from onnxruntime's float32 ones by about 1e-6 (enough for a PPO run to take
 another path than with onnxruntime, though not another kind of path). ``backend=``
