@@ -8,12 +8,12 @@ Backends: onnxruntime loads and checks every model. Where the graph is an affine
 with tanh outputs (the improved preset's linear net: the bundled models but
 PointMaze's MLP), the rewards are computed by :mod:`gym_drex._affine` instead, a
 folded numpy form of the same graph that skips onnxruntime's fixed cost per call (the
-wrapper's overhead on a HalfCheetah step falls from about 20% to about 4%). It is used only after it agrees with
-onnxruntime on a probe batch at load time; it computes in float64, so its rewards
-differ from onnxruntime's float32 ones by about 1e-6 (enough for a PPO run to take
-another path than with onnxruntime, though not another kind of path). ``backend=``
-(or the ``GYM_DREX_REWARD_BACKEND`` environment variable) picks one: ``"auto"`` (the
-default), ``"onnxruntime"`` or ``"numpy"``.
+wrapper's overhead on a HalfCheetah step falls from about 20% to about 4%). It is
+used only after it agrees with onnxruntime on a probe batch at load time; it computes
+in float64, so its rewards differ from onnxruntime's float32 ones by about 1e-6
+(enough for a PPO run to take another path than with onnxruntime, though not
+another kind of path). ``backend=`` (or the ``GYM_DREX_REWARD_BACKEND`` environment
+variable) picks one: ``"auto"`` (the default), ``"onnxruntime"`` or ``"numpy"``.
 
 Non-finite rewards: a model whose output is NaN or infinite for an all-zero input is
 refused at load time, and any NaN or infinite reward computed later raises a
