@@ -282,6 +282,20 @@ def _card_summary(reward_model: str | None) -> dict[str, Any] | None:
     return {**{k: card.get(k) for k in keys}, "backend": model.backend}
 
 
+def _play(model, obs_normalizer, env: gym.Env, seed: int):
+    """One deterministic episode of ``model`` in ``env``: yields ``(next obs, action,
+    reward)`` per step. ``obs_normalizer`` is a (frozen or training) VecNormalize or
+    None; its statistics are read, never updated."""
+    obs, _ = env.reset(seed=seed)
+    done = False
+    while not done:
+        o = obs if obs_normalizer is None else obs_normalizer.normalize_obs(obs)
+        action, _ = model.predict(o, deterministic=True)
+        obs, r, term, trunc, _ = env.step(action)
+        yield obs, action, r
+        done = term or trunc
+
+
 def evaluate_policy(
     model, obs_normalizer, env_id: str, *, episodes: int, seed: int, reward_model=None
 ) -> dict[str, Any]:
@@ -300,19 +314,14 @@ def evaluate_policy(
     true, learned, lengths = [], [], []
     try:
         for ep in range(episodes):
-            obs, _ = env.reset(seed=seed + ep)
-            done, ret, lret, n = False, 0.0, 0.0, 0
-            while not done:
-                o = obs if obs_normalizer is None else obs_normalizer.normalize_obs(obs)
-                action, _ = model.predict(o, deterministic=True)
-                obs, r, term, trunc, _ = env.step(action)
+            ret, lret, n = 0.0, 0.0, 0
+            for obs, action, r in _play(model, obs_normalizer, env, seed + ep):
                 ret += float(r)
                 if rm is not None:
                     s = flatten_obs(env.observation_space, obs)[None]
                     a = flatten_obs(env.action_space, action)[None] if rm.uses_action else None
                     lret += float(rm(s, a)[0])
                 n += 1
-                done = term or trunc
             true.append(ret)
             learned.append(lret)
             lengths.append(n)
@@ -397,23 +406,18 @@ def _selection_callback(target: Target, every: int, episodes: int, seed: int, ve
 
         def check(self) -> None:
             t = time.perf_counter()
-            rms = None if normalizer is None else copy.deepcopy(normalizer.obs_rms)
             returns = []
             for ep in range(episodes):
-                obs, _ = self.env.reset(seed=20_000 + seed + ep)
-                done, ret = False, 0.0
-                while not done:
-                    o = obs if normalizer is None else normalizer.normalize_obs(obs)
-                    action, _ = self.model.predict(o, deterministic=True)
-                    obs, r, term, trunc, _ = self.env.step(action)
+                ret = 0.0
+                for _, _, r in _play(self.model, normalizer, self.env, 20_000 + seed + ep):
                     ret += float(r)
                     self.env_steps += 1
-                    done = term or trunc
                 returns.append(ret)
             mean = float(np.mean(returns))
             self.history.append({"step": int(self.num_timesteps), "mean": round(mean, 4)})
             if self.best is None or mean > self.best[0]:
                 state = copy.deepcopy(self.model.policy.state_dict())
+                rms = None if normalizer is None else copy.deepcopy(normalizer.obs_rms)
                 self.best = (mean, int(self.num_timesteps), state, rms)
             self.seconds += time.perf_counter() - t
 
