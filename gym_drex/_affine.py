@@ -416,7 +416,8 @@ class AffineTanh:
                 z = z + np.dot(act, self._act_w)
             if z.shape != (self.terms,):
                 return None
-            return float(self._t + self._u @ np.where(self._g, np.tanh(z + self._c), z + self._c))
+            z = z + self._c
+            return float(self._t + self._u @ np.where(self._g, np.tanh(z), z))
         except (ValueError, TypeError):
             return None
 
