@@ -230,8 +230,7 @@ class LearnedRewardVectorWrapper(VectorWrapper):
         acts = None if self._flat_act is None else self._flat_act(actions)
         rewards = self.reward_model(flat, acts).astype(np.float64)
         if self.autoreset_mode is AutoresetMode.NEXT_STEP:
-            if self._resetting.any():
-                rewards[self._resetting] = 0.0
+            rewards[self._resetting] = 0.0  # cheaper than testing .any() first
             self._resetting = np.logical_or(terminations, truncations)
         info[ORIGINAL_REWARD_KEY] = env_rewards
         info["_" + ORIGINAL_REWARD_KEY] = self._all_true
