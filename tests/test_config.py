@@ -11,6 +11,7 @@ def test_presets_are_the_design_table():
     assert (imp.fixed_horizon, imp.horizon, imp.noise) == (True, 1000, "ou")
     assert base.noise == "epsilon"  # D-REX's own noise type
     assert (imp.ensemble_size, imp.normalize_input, imp.output) == (1, True, "tanh")
+    assert imp.n_fits == FitConfig.drex().n_fits == 1
     assert (base.gamma, base.eta, base.clip, base.fixed_horizon) == (1.0, 0.0, None, False)
     assert (base.ensemble_size, base.normalize_input, base.output) == (3, False, "linear")
     assert FitConfig() == imp
@@ -41,7 +42,8 @@ def test_round_trip():
      ({"noise_levels": 1}, "noise_levels"), ({"max_noise": 1.0}, "max_noise"),
      ({"n_pairs": 0}, "n_pairs"), ({"noise_margin": 0.99}, "noise_margin"),
      ({"noise_margin": 0.0}, "noise_margin"), ({"seed": -1}, "seed"),
-     ({"noise_levels": 4.0}, "noise_levels"), ({"reward_patience": 0}, "reward_patience")],
+     ({"noise_levels": 4.0}, "noise_levels"), ({"reward_patience": 0}, "reward_patience"),
+     ({"n_fits": 0}, "n_fits"), ({"n_fits": 2.0}, "n_fits")],
 )  # fmt: skip
 def test_bad_values_name_the_knob(kw, name):
     with pytest.raises(ValueError, match=f"`{name}`"):

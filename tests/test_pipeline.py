@@ -91,7 +91,7 @@ def test_other_seed_other_model(demos, fitted):
     assert not np.allclose(other.predict(FIXED), fitted.predict(FIXED))
 
 
-@pytest.mark.parametrize("preset", ["improved", "drex", "improved+still_pose"])
+@pytest.mark.parametrize("preset", ["improved", "drex", "improved+still_pose", "improved+n_fits"])
 def test_ground_truth_reward_is_never_used(demos, preset):
     """Fitting where every env reward, and every demo reward, is replaced by noise gives
     the same reward as fitting on the real rewards: the ONNX graphs are identical but for
@@ -101,7 +101,7 @@ def test_ground_truth_reward_is_never_used(demos, preset):
     import drex_test_envs  # noqa: F401  (registers DrexTestNoisyPendulum-v0)
 
     name, _, extra = preset.partition("+")
-    knobs = {"still_pose_level": 0.5} if extra else {}
+    knobs = {"still_pose": {"still_pose_level": 0.5}, "n_fits": {"n_fits": 2}}.get(extra, {})
     cfg = FitConfig.from_dict({**tiny_config().to_dict(), **_preset_fields(name), **knobs})
     clean = gym_drex.fit(demos, config=cfg)
     noise = np.random.default_rng(7).normal(size=demos.rews.shape) * 1000
@@ -114,6 +114,34 @@ def test_ground_truth_reward_is_never_used(demos, preset):
     # check reads none.
     assert noisy.report["held_out"]["per_level"] != clean.report["held_out"]["per_level"]
     assert noisy.report["idle"] == clean.report["idle"]
+
+
+def test_n_fits_exports_the_mean_of_the_fits_made_apart(demos, tmp_path):
+    """``n_fits``: fit k is the single fit at seed + 1000 k (fit 0 is ``seed``'s), and
+    the exported reward is the mean of theirs, offsets included. Linear nets, so the
+    runtime folds the averaged graph into its numpy backend."""
+    cfg = tiny_config(reward_hidden=(), seed=2)
+    apart = [gym_drex.fit(demos, config=dataclasses.replace(cfg, seed=s)) for s in (2, 1002)]
+    both = gym_drex.fit(demos, config=dataclasses.replace(cfg, n_fits=2), out_dir=tmp_path / "m")
+    assert cfg.fit_seeds == [2] and dataclasses.replace(cfg, n_fits=2).fit_seeds == [2, 1002]
+    want = (apart[0].predict(FIXED) + apart[1].predict(FIXED)) / 2
+    np.testing.assert_allclose(both.predict(FIXED), want, atol=1e-6)
+    model = RewardModel.load(both.out_dir)
+    assert model.backend == "numpy"
+    np.testing.assert_allclose(model(FIXED), want, atol=1e-5)
+    r = both.report
+    assert [f["seed"] for f in r["fits"]] == [2, 1002]
+    for f, a in zip(r["fits"], apart, strict=True):  # each fit's own figures, as made apart
+        for key in ("bc", "pairs", "pair_accuracy", "reward", "offset"):
+            assert f[key] == a.report[key]
+    assert r["held_out"]["n_trajectories"] == 2 * apart[0].report["held_out"]["n_trajectories"]
+    assert r["pairs"]["train"] == 2 * apart[0].report["pairs"]["train"]
+    assert r["offset"] == {"rule": "mean", "value": pytest.approx(
+        np.mean([a.report["offset"]["value"] for a in apart]))}  # fmt: skip
+    assert r["reward_offset"] == both.card["reward_offset"] == r["offset"]["value"]
+    assert 0 <= both.card["metrics"]["pair_accuracy"] <= 1 and r["reward"]["val_loss"] is None
+    assert both.card["fit_config"]["n_fits"] == 2 and both.card["seed"] == 2
+    assert "fits" not in apart[0].report  # a single fit's report is as it was
 
 
 def _graph(data: bytes) -> bytes:

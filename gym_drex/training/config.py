@@ -13,6 +13,7 @@ from typing import Any, Literal
 
 __all__ = [
     "FitConfig", "NOISE_TYPES", "PRESETS", "DEFAULT_NOISE", "OFFSET_RULES", "LEGACY_KNOBS",
+    "FIT_SEED_STRIDE",
     "noise_for_actions", "offset_for_env", "with_legacy_knobs",
 ]  # fmt: skip
 
@@ -61,6 +62,10 @@ def offset_for_env(offset: str, watches_termination: bool) -> str:
         ('floor', 'absorbing')
     """
     return "floor" if offset == "absorbing" and not watches_termination else offset
+
+
+#: Seed step between the fits of ``FitConfig.n_fits``: grid seeds below it never share a fit.
+FIT_SEED_STRIDE = 1000
 
 
 def _f(default: Any, help: str, **kw: Any) -> Any:
@@ -136,6 +141,14 @@ class FitConfig:
     eta: float = _f(0.1, "Preference noise: P = eta/2 + (1-eta) sigmoid(x) (0: Bradley-Terry).")
     clip: float | None = _f(50.0, "Clip of the return difference x to [-clip, clip] (None: none).")
     ensemble_size: int = _f(1, "Number of reward nets averaged (baseline D-REX: 3).")
+    n_fits: int = _f(
+        1,
+        "Independent fits whose rewards are averaged. Fit k runs the whole pipeline (BC, "
+        "rollouts, pairs, reward net, offset) at seed + 1000 k, so fit 0 is the single fit "
+        "of `seed`; the exported reward is their mean. Each fit's ensemble_size nets see "
+        "the same pairs; these see other demonstrator clones and rollouts. Costs n_fits "
+        "times the time (an experiment, see benchmarks/RESULTS.md).",
+    )
     reward_hidden: tuple[int, ...] = _f(
         (),
         "Hidden layer sizes of the reward net; empty (\"\"): linear in the standardised "
@@ -190,9 +203,9 @@ class FitConfig:
 
         int_fields = (
             "seed", "noise_levels", "rollouts_per_level", "eval_rollouts_per_level", "horizon",
-            "snippet_length", "n_pairs", "n_val_pairs", "ensemble_size", "reward_batch_size",
-            "reward_max_epochs", "reward_patience", "bc_batch_size", "bc_max_epochs",
-            "bc_patience", "n_envs", "torch_threads",
+            "snippet_length", "n_pairs", "n_val_pairs", "ensemble_size", "n_fits",
+            "reward_batch_size", "reward_max_epochs", "reward_patience", "bc_batch_size",
+            "bc_max_epochs", "bc_patience", "n_envs", "torch_threads",
         )  # fmt: skip
         for name in int_fields:
             v = getattr(self, name)
@@ -212,7 +225,7 @@ class FitConfig:
         check(0 < self.bc_val_fraction < 1, "bc_val_fraction", "in (0, 1)")
         for name in (
             "noise_levels", "rollouts_per_level", "horizon", "snippet_length", "n_pairs",
-            "n_val_pairs", "ensemble_size", "reward_batch_size", "reward_max_epochs",
+            "n_val_pairs", "ensemble_size", "n_fits", "reward_batch_size", "reward_max_epochs",
             "bc_batch_size", "bc_max_epochs", "torch_threads",
         ):  # fmt: skip
             check(getattr(self, name) >= 1, name, "a positive integer")
@@ -326,6 +339,17 @@ class FitConfig:
             raise ValueError(f"unknown FitConfig field(s) {unknown}; known: {sorted(names)}")
         kw = {k: tuple(v) if isinstance(v, list) else v for k, v in with_legacy_knobs(d).items()}
         return cls(**kw)
+
+    @property
+    def fit_seeds(self) -> list[int]:
+        """The seeds of the :attr:`n_fits` fits whose rewards are averaged: ``seed``,
+        then steps of :data:`FIT_SEED_STRIDE`.
+
+        Example:
+            >>> FitConfig(seed=3, n_fits=3).fit_seeds
+            [3, 1003, 2003]
+        """
+        return [self.seed + FIT_SEED_STRIDE * k for k in range(self.n_fits)]
 
     @property
     def levels(self) -> list[float]:

@@ -32,7 +32,7 @@ from gym_drex.training.config import FitConfig, noise_for_actions, offset_for_en
 from gym_drex.training.export import check_parity, to_onnx
 from gym_drex.training.preferences import SnippetBank, _flat_actions, sample_pairs
 from gym_drex.training.report import fidelity, idle_scores, library_versions, plot_report
-from gym_drex.training.reward_net import RewardEnsemble, train_reward
+from gym_drex.training.reward_net import RewardEnsemble, _evaluate, train_reward
 from gym_drex.training.rollouts import (
     Rollout,
     collect_rollouts,
@@ -222,13 +222,153 @@ def fit(
         )
     model_id = model_id or default_model_id(env_id)
     bar = _Progress(progress)
-    times: dict[str, float] = {}
+    members = []
+    for k, seed in enumerate(config.fit_seeds):
+        tag = "" if config.n_fits == 1 else f"fit {k + 1}/{config.n_fits} "
+        cfg_k = dataclasses.replace(config, seed=seed, n_fits=1)
+        members.append(_fit_member(demos, env_id, env_kwargs, cfg_k, obs_space, act_space,
+                                   bar, tag))  # fmt: skip
+    with _seeded(config.seed, config.torch_threads):
+        m0 = members[0]
+        times = {k: sum(m.times[k] for m in members) for k in m0.times}
+        reward = m0.learned.reward
+        if len(members) > 1:  # the mean of the fits' rewards, offsets included
+            offset = float(np.mean([float(m.learned.reward.offset) for m in members]))
+            reward = RewardEnsemble([n for m in members for n in m.learned.reward.nets], offset)
+        rollouts = [r for m in members for r in m.rollouts]
+        held_out = [r for m in members for r in m.held_out]
 
+        # 5. Export to ONNX, checked against torch.
+        t = time.perf_counter()
+        bar.phase("4/4 export and report", 2)
+        uses_action = config.use_action
+        bank = m0.bank
+        act_dim = 0 if bank.acts is None else int(bank.acts.shape[-1])
+        meta = {
+            "id": model_id,
+            "env_id": env_id,
+            "env_kwargs": env_kwargs,
+            "obs_space": space_to_json(obs_space),
+            "act_space": space_to_json(act_space),
+            "obs_dim": str(bank.obs.shape[-1]),
+            "act_dim": str(act_dim),
+            "uses_action": "true" if uses_action else "false",
+            "reward_convention": "next_obs",
+            "gym_drex_version": _version(),
+        }  # fmt: skip
+        proto = to_onnx(reward, meta)
+        probe_obs, probe_act = [], []
+        for m in members:
+            every = max(1, m.bank.obs.size // 20000)
+            probe_obs.append(m.bank.obs.reshape(-1, m.bank.obs.shape[-1])[::every])
+            if m.bank.acts is not None:
+                probe_act.append(m.bank.acts.reshape(-1, act_dim)[::every])
+        parity = check_parity(reward, proto, np.concatenate(probe_obs),
+                              np.concatenate(probe_act) if probe_act else None)  # fmt: skip
+        bar.update(1)
+        times["export"] = time.perf_counter() - t
+
+        # 6. Report: true reward used here, for the first and only time.
+        fid = _fidelity(reward, held_out, uses_action, act_space)
+        train_fid = _fidelity(reward, rollouts, uses_action, act_space)
+        # What the reward pays for doing nothing (no true reward read).
+        idle = _idle(reward, env_id, env_kwargs, demos, uses_action, config.seed)
+        parts = _stage_summary(m0) if len(members) == 1 else _averaged_summary(
+            members, reward, config)  # fmt: skip
+    bar.close()
+    times["total"] = sum(times.values())
+    demo_returns = None if demos.returns is None else [float(r) for r in demos.returns]
+    report = {
+        "model_id": model_id,
+        "env_id": env_id,
+        "times_s": {k: round(v, 3) for k, v in times.items()},
+        **{k: parts[k] for k in ("bc", "pairs", "pair_accuracy", "reward")},
+        "held_out": {k: fid[k] for k in ("pearson", "spearman", "n_trajectories", "per_level")},
+        "train_rollouts": {k: train_fid[k] for k in ("pearson", "spearman", "n_trajectories")},
+        "rollout_lengths": {"mean": float(np.mean([r.length for r in rollouts])),
+                            "min": int(min(r.length for r in rollouts)),
+                            # rollouts that ran past the env's termination (offset)
+                            "ended": sum(r.ended is not None for r in rollouts)},
+        "idle": idle,
+        "onnx_parity_max_abs_diff": parity,
+        "reward_offset": float(reward.offset),
+        "offset": parts["offset"],
+        **({"fits": parts["fits"]} if "fits" in parts else {}),
+        "demo_returns": demo_returns,
+        "config": config.to_dict(),
+        "versions": library_versions("onnx", "onnxruntime"),
+    }  # fmt: skip
+    card = {
+        "schema_version": 1,
+        "id": model_id,
+        "env_id": env_id,
+        "env_kwargs": env_kwargs,
+        "obs_space": meta["obs_space"],
+        "act_space": meta["act_space"],
+        "uses_action": uses_action,
+        "reward_convention": "next_obs",
+        "reward_offset": float(reward.offset),
+        "reward_offset_rule": parts["offset"]["rule"],
+        "fit_config": config.to_dict(),
+        "seed": config.seed,
+        "metrics": {
+            "pair_accuracy": parts["pair_accuracy"]["val"],
+            "pair_accuracy_train": parts["pair_accuracy"]["train"],
+            "pearson": fid["pearson"],
+            "spearman": fid["spearman"],
+            "bc_val_loss": parts["bc"]["val_loss"],
+            "demo_returns": demo_returns,
+            "demo_mean_return": None if demo_returns is None else float(np.mean(demo_returns)),
+        },
+        "fit_time_s": round(times["total"], 1),
+        "gym_drex_version": _version(),
+    }
+    if command:
+        card["command"] = command
+    data = proto.SerializeToString()  # once: written, hashed and returned as is
+    card["sha256"] = hashlib.sha256(data).hexdigest()
+    written = None
+    if out_dir is not None:
+        with atomic_dir(out_dir, force=force) as tmp:  # the folder appears whole or not
+            (tmp / MODEL_FILENAME).write_bytes(data)
+            (tmp / CARD_FILENAME).write_text(json.dumps(_clean(card), indent=2) + "\n")
+            (tmp / "report.json").write_text(json.dumps(_clean(report), indent=2) + "\n")
+            plot_report(
+                tmp / "report.png", learned=fid["learned"], true=fid["true"],
+                levels=fid["levels"], title=f"{model_id} on {env_id} (held-out rollouts)",
+                demo_returns=None if demo_returns is None else np.array(demo_returns),
+            )  # fmt: skip
+        written = Path(out_dir)
+    bar.update(1)
+    return FitResult(written, _clean(report), _clean(card), reward, data)
+
+
+@dataclass
+class _Member:
+    """One fit's stages 1-4 (what :func:`fit` averages when ``n_fits`` > 1)."""
+
+    bc: Any
+    rollouts: list[Rollout]
+    held_out: list[Rollout]
+    bank: SnippetBank
+    train_pairs: Any
+    val_pairs: Any
+    learned: Any
+    offset_info: dict[str, Any]
+    times: dict[str, float]
+
+
+def _fit_member(
+    demos: Demonstrations, env_id: str, env_kwargs: dict[str, Any], config: FitConfig,
+    obs_space: gym.Space, act_space: gym.Space, bar: _Progress, tag: str,
+) -> _Member:  # fmt: skip
+    """Stages 1-4 of :func:`fit` at ``config.seed``: BC, rollouts, pairs, reward net."""
+    times: dict[str, float] = {}
     with _seeded(config.seed, config.torch_threads):
         # 1. Behaviour cloning on the demonstrations.
         t = time.perf_counter()
         s, a = demos.transitions()
-        bar.phase("1/4 behaviour cloning", config.bc_max_epochs)
+        bar.phase(f"{tag}1/4 behaviour cloning", config.bc_max_epochs)
         bc = train_bc(
             s, a, obs_space, act_space, hidden=config.bc_hidden, lr=config.bc_lr,
             batch_size=config.bc_batch_size, max_epochs=config.bc_max_epochs,
@@ -242,7 +382,7 @@ def fit(
         t = time.perf_counter()
         levels = np.repeat(config.levels, config.rollouts_per_level)
         eval_levels = np.repeat(config.levels, config.eval_rollouts_per_level)
-        bar.phase("2/4 noisy rollouts", len(levels) + len(eval_levels))
+        bar.phase(f"{tag}2/4 noisy rollouts", len(levels) + len(eval_levels))
         roll = dict(
             noise=config.noise, horizon=config.horizon, fixed_horizon=config.fixed_horizon,
             env_kwargs=env_kwargs, n_envs=config.n_envs,
@@ -275,7 +415,7 @@ def fit(
         val_pairs = sample_pairs(bank.levels, lengths_va, n_pairs=config.n_val_pairs, **pair_kw)
 
         # 4. Reward learning (T-REX loss with the improvements of FitConfig).
-        bar.phase("3/4 reward learning", config.reward_max_epochs)
+        bar.phase(f"{tag}3/4 reward learning", config.reward_max_epochs)
         learned = train_reward(
             bank, train_pairs, val_pairs, snippet_length=config.snippet_length,
             ensemble_size=config.ensemble_size, hidden=config.reward_hidden,
@@ -293,108 +433,49 @@ def fit(
             learned.reward.offset.fill_(offset_info["value"])
         times["reward"] = time.perf_counter() - t
 
-        # 5. Export to ONNX, checked against torch.
-        t = time.perf_counter()
-        bar.phase("4/4 export and report", 2)
-        uses_action = config.use_action
-        act_dim = 0 if bank.acts is None else int(bank.acts.shape[-1])
-        meta = {
-            "id": model_id,
-            "env_id": env_id,
-            "env_kwargs": env_kwargs,
-            "obs_space": space_to_json(obs_space),
-            "act_space": space_to_json(act_space),
-            "obs_dim": str(bank.obs.shape[-1]),
-            "act_dim": str(act_dim),
-            "uses_action": "true" if uses_action else "false",
-            "reward_convention": "next_obs",
-            "gym_drex_version": _version(),
-        }  # fmt: skip
-        proto = to_onnx(learned.reward, meta)
-        probe_obs = bank.obs.reshape(-1, bank.obs.shape[-1])[:: max(1, bank.obs.size // 20000)]
-        probe_act = (
-            None
-            if bank.acts is None
-            else bank.acts.reshape(-1, act_dim)[:: max(1, bank.obs.size // 20000)]
-        )
-        parity = check_parity(learned.reward, proto, probe_obs, probe_act)
-        bar.update(1)
-        times["export"] = time.perf_counter() - t
+    return _Member(bc, rollouts, held_out, bank, train_pairs, val_pairs, learned, offset_info,
+                   times)
 
-        # 6. Report: true reward used here, for the first and only time.
-        fid = _fidelity(learned.reward, held_out, uses_action, act_space)
-        train_fid = _fidelity(learned.reward, rollouts, uses_action, act_space)
-        # What the reward pays for doing nothing (no true reward read).
-        idle = _idle(learned.reward, env_id, env_kwargs, demos, uses_action, config.seed)
-    bar.close()
-    times["total"] = sum(times.values())
-    demo_returns = None if demos.returns is None else [float(r) for r in demos.returns]
-    report = {
-        "model_id": model_id,
-        "env_id": env_id,
-        "times_s": {k: round(v, 3) for k, v in times.items()},
+
+def _stage_summary(m: _Member) -> dict[str, Any]:
+    """The report's figures of one fit's stages (BC, pairs, reward learning, offset)."""
+    bc, learned = m.bc, m.learned
+    return {
         "bc": {"train_loss": bc.train_loss, "val_loss": bc.val_loss, "epochs": bc.epochs},
-        "pairs": {"train": len(train_pairs), "val": len(val_pairs)},
+        "pairs": {"train": len(m.train_pairs), "val": len(m.val_pairs)},
         "pair_accuracy": {"train": learned.train_accuracy, "val": learned.val_accuracy},
         "reward": {"val_loss": learned.val_loss, "epochs": learned.epochs,
                    "history": learned.history},
-        "held_out": {k: fid[k] for k in ("pearson", "spearman", "n_trajectories", "per_level")},
-        "train_rollouts": {k: train_fid[k] for k in ("pearson", "spearman", "n_trajectories")},
-        "rollout_lengths": {"mean": float(np.mean([r.length for r in rollouts])),
-                            "min": int(min(r.length for r in rollouts)),
-                            # rollouts that ran past the env's termination (offset)
-                            "ended": sum(r.ended is not None for r in rollouts)},
-        "idle": idle,
-        "onnx_parity_max_abs_diff": parity,
-        "reward_offset": float(learned.reward.offset),
-        "offset": offset_info,
-        "demo_returns": demo_returns,
-        "config": config.to_dict(),
-        "versions": library_versions("onnx", "onnxruntime"),
+        "offset": m.offset_info,
     }  # fmt: skip
-    card = {
-        "schema_version": 1,
-        "id": model_id,
-        "env_id": env_id,
-        "env_kwargs": env_kwargs,
-        "obs_space": meta["obs_space"],
-        "act_space": meta["act_space"],
-        "uses_action": uses_action,
-        "reward_convention": "next_obs",
-        "reward_offset": float(learned.reward.offset),
-        "reward_offset_rule": offset_info["rule"],
-        "fit_config": config.to_dict(),
-        "seed": config.seed,
-        "metrics": {
-            "pair_accuracy": learned.val_accuracy,
-            "pair_accuracy_train": learned.train_accuracy,
-            "pearson": fid["pearson"],
-            "spearman": fid["spearman"],
-            "bc_val_loss": bc.val_loss,
-            "demo_returns": demo_returns,
-            "demo_mean_return": None if demo_returns is None else float(np.mean(demo_returns)),
-        },
-        "fit_time_s": round(times["total"], 1),
-        "gym_drex_version": _version(),
-    }
-    if command:
-        card["command"] = command
-    data = proto.SerializeToString()  # once: written, hashed and returned as is
-    card["sha256"] = hashlib.sha256(data).hexdigest()
-    written = None
-    if out_dir is not None:
-        with atomic_dir(out_dir, force=force) as tmp:  # the folder appears whole or not
-            (tmp / MODEL_FILENAME).write_bytes(data)
-            (tmp / CARD_FILENAME).write_text(json.dumps(_clean(card), indent=2) + "\n")
-            (tmp / "report.json").write_text(json.dumps(_clean(report), indent=2) + "\n")
-            plot_report(
-                tmp / "report.png", learned=fid["learned"], true=fid["true"],
-                levels=fid["levels"], title=f"{model_id} on {env_id} (held-out rollouts)",
-                demo_returns=None if demo_returns is None else np.array(demo_returns),
-            )  # fmt: skip
-        written = Path(out_dir)
-    bar.update(1)
-    return FitResult(written, _clean(report), _clean(card), learned.reward, data)
+
+
+def _averaged_summary(
+    members: list[_Member], reward: RewardEnsemble, config: FitConfig
+) -> dict[str, Any]:
+    """The report's figures of ``n_fits`` > 1: the averaged reward's pair accuracy on
+    every fit's pairs (equal counts, so a plain mean), the fits' BC losses averaged,
+    and each fit's own figures under ``fits``. The average has no loss of its own (the
+    fits were trained apart), so ``reward.val_loss`` is None."""
+    ev = [[_evaluate(reward, m.bank, p, config.snippet_length, config.gamma, config.eta,
+                     config.clip) for p in (m.train_pairs, m.val_pairs)]
+          for m in members]  # fmt: skip
+    fits = [{"seed": seed, **_stage_summary(m)}
+            for seed, m in zip(config.fit_seeds, members, strict=True)]  # fmt: skip
+    return {
+        "bc": {"train_loss": float(np.mean([m.bc.train_loss for m in members])),
+               "val_loss": float(np.mean([m.bc.val_loss for m in members])),
+               "epochs": [m.bc.epochs for m in members]},
+        "pairs": {"train": sum(len(m.train_pairs) for m in members),
+                  "val": sum(len(m.val_pairs) for m in members)},
+        "pair_accuracy": {"train": float(np.mean([e[0][1] for e in ev])),
+                          "val": float(np.mean([e[1][1] for e in ev]))},
+        "reward": {"val_loss": None, "epochs": [m.learned.epochs for m in members],
+                   "history": None},
+        "offset": {"rule": "none" if not config.nonnegative else "mean",
+                   "value": float(reward.offset)},
+        "fits": fits,
+    }  # fmt: skip
 
 
 def _still_rollouts(
