@@ -70,6 +70,15 @@ def test_committed_grids_load():
             c.key for c in like.cells() if c.variant == "improved" and c.env_id in sel.envs}
         for c in sel.cells():
             assert sel.fit_config(c) == like.fit_config(c)
+    # Averaging fits: the same improved cells with n_fits = 5 (and selection).
+    for name, like in (("halfcheetah_fits5", t2), ("hopper_fits5_sb3", sb3)):
+        avg = load_grid(GRIDS / f"{name}.toml")
+        assert avg.fit == {"n_fits": 5} and avg.ppo == like.ppo
+        assert (avg.timesteps, avg.eval_episodes, avg.select_every) == (1_000_000, 10, 50_000)
+        assert {c.key for c in avg.cells()} == {
+            c.key for c in like.cells() if c.variant == "improved" and c.env_id in avg.envs}
+        for c in avg.cells():
+            assert avg.fit_config(c) == {**like.fit_config(c), "n_fits": 5}
 
 
 def _grid_file(tmp_path, body: str):
