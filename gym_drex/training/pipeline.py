@@ -1,8 +1,9 @@
 """``gym_drex.training``: demonstrations in, an ONNX reward model out.
 
-The four D-REX stages read top to bottom in :func:`fit`: behaviour cloning, noise
-injection, automatic ranking into snippet pairs, reward learning; then export and
-report. Everything is seeded; nothing reads the env's reward except the report.
+The four D-REX stages read top to bottom in :func:`_fit_member`: behaviour cloning,
+noise injection, automatic ranking into snippet pairs, reward learning. :func:`fit`
+runs them once per fit (``FitConfig.n_fits``, usually one), averages the fits'
+rewards, then exports and reports. Everything is seeded; nothing reads the env's reward except the report.
 """
 
 from __future__ import annotations
