@@ -3,7 +3,8 @@
 The four D-REX stages read top to bottom in :func:`_fit_member`: behaviour cloning,
 noise injection, automatic ranking into snippet pairs, reward learning. :func:`fit`
 runs them once per fit (``FitConfig.n_fits``, usually one), averages the fits'
-rewards, then exports and reports. Everything is seeded; nothing reads the env's reward except the report.
+rewards, then exports and reports. Everything is seeded; nothing reads the env's
+reward except the report.
 """
 
 from __future__ import annotations
