@@ -4,7 +4,7 @@ These are the reproduction commands we publish, so they are run here the way a
 reader runs them (a subprocess from the repository root), each with a budget small
 enough for the suite. Where a figure is committed (the fidelity JSON, the still-pose
 ratio of the bundled Hopper reward), the script is checked to compute it again from
-the committed files; fit_variance.py runs on a tiny Pendulum config. Scripts whose
+the committed files; fit_variance.py and fit_members.py run on tiny Pendulum fits. Scripts whose
 smallest run is a full fit or a PPO run of minutes
 (fit_benchmark.py, offset_stats.py, termination_check.py, fidelity ``collect``) are
 left to the benchmarks themselves. random_policy_reward.py plays random actions in
@@ -209,3 +209,29 @@ def test_fidelity_score_average_of_one_model_twice_is_that_model(tmp_path):
                      "--average", "models/hopper", str(copy))  # fmt: skip
     rows = {r[0]: r[1:] for r in table_rows(out)}
     assert rows["mean of the 2 models above"] == rows["models/hopper"] == rows[str(copy)]
+
+
+def test_fit_members_splits_an_averaged_model_into_its_fits(tmp_path):
+    """`fit_members.py` scores each fit of an ``n_fits`` model apart: the fits' rewards
+    average to the model's, and the average row is report.json's ``idle``; fit 0 is the
+    single fit of the model's seed."""
+    from fit_helpers import pendulum_demos, tiny_config
+
+    import gym_drex
+
+    demos = tmp_path / "demos.npz"
+    pendulum_demos().save(demos)
+    cfg = tiny_config(reward_hidden=(), n_fits=2, seed=1)
+    res = gym_drex.fit(demos, config=cfg, out_dir=tmp_path / "avg")
+    alone = gym_drex.fit(demos, config=tiny_config(reward_hidden=(), seed=1))
+    out = run_script("fit_members.py", "--demos", str(demos), str(tmp_path / "avg"))
+    rows = {r[1]: [float(v) for v in r[2:]] for r in table_rows(out)}
+    assert list(rows) == ["1", "1001", "average"]
+    idle = res.report["idle"]
+    assert rows["average"] == pytest.approx([idle["reset_pose"], idle["demos"], idle["ratio"]],
+                                            abs=2e-3)  # fmt: skip
+    for col in (0, 1):  # printed to 3 decimals
+        assert (rows["1"][col] + rows["1001"][col]) / 2 == pytest.approx(rows["average"][col],
+                                                                          abs=2e-3)
+    assert rows["1"][:2] == pytest.approx(
+        [alone.report["idle"]["reset_pose"], alone.report["idle"]["demos"]], abs=2e-3)
