@@ -147,7 +147,8 @@ class FitConfig:
         "rollouts, pairs, reward net, offset) at seed + 1000 k, so fit 0 is the single fit "
         "of `seed`; the exported reward is their mean. Each fit's ensemble_size nets see "
         "the same pairs; these see other demonstrator clones and rollouts. Costs n_fits "
-        "times the time (an experiment, see benchmarks/RESULTS.md).",
+        "times the time. An experiment: PPO did worse on 5-fit averages than on single "
+        "fits, on both HalfCheetah and Hopper (benchmarks/RESULTS.md, \"Averaging fits\").",
     )
     reward_hidden: tuple[int, ...] = _f(
         (),
