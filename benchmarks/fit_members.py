@@ -4,9 +4,10 @@ An ``n_fits`` model is one graph whose reward is the mean of K fits (RESULTS.md,
 "Averaging fits"). For linear tanh fits the numpy backend folds that graph into one
 tanh term per net; this splits the terms back into their fits, adds each fit's own
 offset (report.json ``fits``), and prints report.json's ``idle`` figures for every
-fit and for the average: the reward of the env's reset pose (reset seed = the model's
-seed), the mean reward of the demos' next observations, and their ratio. No env step
-runs, and no reward but the models' is read.
+fit and for the average, computed as the fit computes them
+(:func:`gym_drex.training.report.idle_scores`): the reward of the env's reset pose
+(reset seed = the model's seed), the mean reward of the demos' next observations, and
+their ratio. No reward but the models' is read.
 
     python benchmarks/fit_members.py --demos benchmarks/demos/hopper.npz \\
         runs/hopper_fits5_sb3/models/Hopper-v5__improved__ou__seed0
@@ -23,10 +24,13 @@ import numpy as np
 
 
 def members(model_dir: str | Path, demos_path: str | Path) -> list[dict]:
-    """One row per fit, then one for the average: seed, reset pose, demos, ratio."""
+    """One row per fit, then one for the average: fit seed and the
+    :func:`~gym_drex.training.report.idle_scores` of its reward (reset pose, demos,
+    ratio, as report.json's ``idle``)."""
     from gym_drex import Demonstrations
     from gym_drex._affine import compile_affine
     from gym_drex._format import CARD_FILENAME, MODEL_FILENAME
+    from gym_drex.training.report import idle_scores
 
     model_dir = Path(model_dir)
     report = json.loads((model_dir / "report.json").read_text())
@@ -34,31 +38,33 @@ def members(model_dir: str | Path, demos_path: str | Path) -> list[dict]:
     if not fits:
         raise SystemExit(f"{model_dir}: report.json has no `fits`; not an n_fits > 1 model")
     card = json.loads((model_dir / CARD_FILENAME).read_text())
-    demos = Demonstrations.load(demos_path)
-    demo_obs = np.concatenate([o[1:] for o, _ in demos.episodes()]).astype(np.float64)
+    demo_obs, _ = Demonstrations.load(demos_path).scored_steps()
     data = (model_dir / MODEL_FILENAME).read_bytes()
     folded = compile_affine(data, "obs", None, demo_obs.shape[1], 0)
     if folded is None or not folded._g.all() or folded.terms % len(fits):
         raise SystemExit(f"{model_dir}: not a mean of linear tanh fits (needs the improved "
                          "preset's net, reward_hidden empty, output tanh)")  # fmt: skip
-    env = gym.make(card["env_id"], **card["env_kwargs"])
-    obs0 = np.asarray(env.reset(seed=card["seed"])[0], np.float64)
-    env.close()
     per_fit = folded.terms // len(fits)  # ensemble_size nets per fit
 
-    def score(x: np.ndarray, terms: slice, offset: float) -> np.ndarray:
-        z = x @ folded._obs_w[:, terms] + folded._c[terms]
-        return np.tanh(z).mean(axis=-1) + offset
-
-    rows = []
-    for k, fit in enumerate(fits):
+    def fit_reward(k: int, offset: float):
         terms = slice(k * per_fit, (k + 1) * per_fit)
-        off = fit["offset"]["value"]
-        reset, demo = float(score(obs0, terms, off)), float(score(demo_obs, terms, off).mean())
-        rows.append({"fit": str(fit["seed"]), "reset_pose": reset, "demos": demo,
-                     "ratio": reset / demo})  # fmt: skip
-    reset, demo = float(folded.one(obs0)), float(folded.batch(demo_obs.astype(np.float32)).mean())
-    rows.append({"fit": "average", "reset_pose": reset, "demos": demo, "ratio": reset / demo})
+
+        def reward(obs: np.ndarray, act: None) -> np.ndarray:
+            z = np.asarray(obs, np.float64) @ folded._obs_w[:, terms] + folded._c[terms]
+            return np.tanh(z).mean(axis=-1) + offset
+
+        return reward
+
+    rewards = [(str(f["seed"]), fit_reward(k, f["offset"]["value"])) for k, f in enumerate(fits)]
+    rewards.append(("average", lambda obs, act: folded.batch(obs)))
+    rows = []
+    env = gym.make(card["env_id"], **card["env_kwargs"])
+    try:
+        for name, reward in rewards:
+            idle = idle_scores(reward, env, demo_obs, seed=card["seed"])
+            rows.append({"fit": name, **{k: idle[k] for k in ("reset_pose", "demos", "ratio")}})
+    finally:
+        env.close()
     return rows
 
 
