@@ -4,10 +4,9 @@ The improved preset's reward net (and every bundled model but PointMaze's MLP) i
 input normalisation, a linear layer, a tanh and an output shift/scale. For such a
 small graph most of an onnxruntime call is its fixed per-call cost (about 5-10 us,
 more between two MuJoCo steps than in a tight loop), which is 10-20% of a MuJoCo
-step. This module folds the
-whole graph into ``r = t + sum_j u_j * g_j(x . a_j + c_j)`` (``g_j`` tanh or the
-identity, ``x`` the concatenated flat observation and action) and evaluates that with
-one ``numpy.dot``: about 1 us.
+step. This module folds the whole graph into ``r = t + sum_j u_j * g_j(x . a_j +
+c_j)`` (``g_j`` tanh or the identity, ``x`` the concatenated flat observation and
+action) and evaluates that with one ``numpy.dot``: about 1 us.
 
 It reads the ``.onnx`` file itself: the ONNX format is protocol buffers, and the few
 fields needed (nodes, their attributes, initializers) are decoded here from the wire
