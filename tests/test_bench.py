@@ -79,6 +79,18 @@ def test_committed_grids_load():
             c.key for c in like.cells() if c.variant == "improved" and c.env_id in avg.envs}
         for c in avg.cells():
             assert avg.fit_config(c) == {**like.fit_config(c), "n_fits": 5}
+    # Longer reward learning: Table 2's HalfCheetah cells, and on Hopper with the prior.
+    for name, like, knobs in (
+        ("halfcheetah_patience20", t2, {"reward_patience": 20}),
+        ("hopper_patience20_still_sb3", sb3, {"reward_patience": 20, "still_pose_level": 0.8}),
+    ):
+        long = load_grid(GRIDS / f"{name}.toml")
+        assert long.fit == knobs and long.ppo == like.ppo
+        assert (long.timesteps, long.eval_episodes, long.select_every) == (1_000_000, 10, 50_000)
+        assert {c.key for c in long.cells()} == {
+            c.key for c in like.cells() if c.variant == "improved" and c.env_id in long.envs}
+        for c in long.cells():
+            assert long.fit_config(c) == {**like.fit_config(c), **knobs}
 
 
 def _grid_file(tmp_path, body: str):
