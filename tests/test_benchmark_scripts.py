@@ -235,3 +235,34 @@ def test_fit_members_splits_an_averaged_model_into_its_fits(tmp_path):
                                                                           abs=2e-3)
     assert rows["1"][:2] == pytest.approx(
         [alone.report["idle"]["reset_pose"], alone.report["idle"]["demos"]], abs=2e-3)
+
+
+def test_shared_starts_refits_from_shared_start_states(tmp_path):
+    """`shared_starts.py` refits with every noise level started from the same reset
+    states (and same-start, same-time pairs): the script's model is the one its
+    context manager gives in-process, differs from the plain fit of the same knobs,
+    and the package's functions are back once the block ends."""
+    sys.path.insert(0, str(BENCH))
+    import shared_starts
+
+    import gym_drex
+    import gym_drex.training.pipeline as pipeline
+    from gym_drex.training.config import FitConfig
+
+    demos = "tests/data/pendulum_demos.npz"
+    tiny = [x for kv in TINY for x in ("--set", kv)]
+    out = run_script("shared_starts.py", str(REPO_ROOT / demos), "-o", str(tmp_path / "probe"),
+                     "--pairs", "same-start", *tiny)  # fmt: skip
+    assert "held-out r" in out
+    config = FitConfig.improved(**{k: json.loads(v) for k, v in (kv.split("=") for kv in TINY)})
+    before = (pipeline.collect_rollouts, pipeline.sample_pairs)
+    with shared_starts.shared_starts(config, same_start_pairs=True):
+        gym_drex.fit(REPO_ROOT / demos, config=config, out_dir=tmp_path / "inproc")
+    assert (pipeline.collect_rollouts, pipeline.sample_pairs) == before
+    gym_drex.fit(REPO_ROOT / demos, config=config, out_dir=tmp_path / "plain")
+    sha = {k: sha256_file(tmp_path / k / "model.onnx") for k in ("probe", "inproc", "plain")}
+    assert sha["probe"] == sha["inproc"] != sha["plain"]
+    with pytest.raises(ValueError, match="still_pose_level"):
+        with shared_starts.shared_starts(FitConfig.improved(still_pose_level=0.8),
+                                         same_start_pairs=True):
+            pass
