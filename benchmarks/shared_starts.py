@@ -77,12 +77,15 @@ def shared_starts(config, *, same_start_pairs: bool = False) -> Iterator[None]:
     from gym_drex.training.preferences import Pairs
 
     if same_start_pairs and config.still_pose_level is not None:
-        raise ValueError("`same_start_pairs` needs `still_pose_level` None: the still-pose "
-                         f"rollouts have no start to share. Received {config.still_pose_level}")
+        raise ValueError(
+            "`same_start_pairs` needs `still_pose_level` None: the still-pose "
+            f"rollouts have no start to share. Received {config.still_pose_level}"
+        )
 
     n_train = config.noise_levels * config.rollouts_per_level
     per_level = {"now": config.rollouts_per_level}
-    collect, run_batch, sample = pipeline.collect_rollouts, rollouts._run_batch, pipeline.sample_pairs
+    collect, sample = pipeline.collect_rollouts, pipeline.sample_pairs
+    run_batch = rollouts._run_batch
 
     def collect_shared(env_id, act, levels, **kw):
         # The fit's two calls: its noisy rollouts, then the held-out ones.
