@@ -62,7 +62,6 @@ def shared_starts(config, *, same_start_pairs: bool = False) -> Iterator[None]:
 
     Example:
         >>> from gym_drex.training.config import FitConfig
-        >>> from gym_drex.training.rollouts import collect_rollouts
         >>> import gym_drex.training.pipeline as pipeline
         >>> cfg = FitConfig(noise_levels=2, rollouts_per_level=2, eval_rollouts_per_level=1)
         >>> act = lambda o: np.zeros((len(o), 1), np.float32)
