@@ -81,16 +81,14 @@ def shared_starts(config, *, same_start_pairs: bool = False) -> Iterator[None]:
             f"rollouts have no start to share. Received {config.still_pose_level}"
         )
 
-    n_train = config.noise_levels * config.rollouts_per_level
     per_level = {"now": config.rollouts_per_level}
     collect, sample = pipeline.collect_rollouts, pipeline.sample_pairs
     run_batch = rollouts._run_batch
 
     def collect_shared(env_id, act, levels, **kw):
-        # The fit's two calls: its noisy rollouts, then the held-out ones.
-        n = len(levels)
-        per_level["now"] = (config.rollouts_per_level if n == n_train
-                            else max(1, n // config.noise_levels))  # fmt: skip
+        # The fit's two calls (noisy rollouts, then held-out ones) repeat each level
+        # rollouts_per_level and eval_rollouts_per_level times.
+        per_level["now"] = max(1, len(levels) // config.noise_levels)
         return collect(env_id, act, levels, **kw)
 
     def run_batch_shared(envs, act, levels, idx, *rest):
