@@ -237,12 +237,12 @@ def test_fit_members_splits_an_averaged_model_into_its_fits(tmp_path):
         [alone.report["idle"]["reset_pose"], alone.report["idle"]["demos"]], abs=2e-3)
 
 
-def test_shared_starts_refits_from_shared_start_states(tmp_path):
+def test_shared_starts_refits_from_shared_start_states(tmp_path, monkeypatch):
     """`shared_starts.py` refits with every noise level started from the same reset
     states (and same-start, same-time pairs): the script's model is the one its
     context manager gives in-process, differs from the plain fit of the same knobs,
     and the package's functions are back once the block ends."""
-    sys.path.insert(0, str(BENCH))
+    monkeypatch.syspath_prepend(str(BENCH))
     import shared_starts
 
     import gym_drex
