@@ -91,6 +91,13 @@ def test_committed_grids_load():
             c.key for c in like.cells() if c.variant == "improved" and c.env_id in long.envs}
         for c in long.cells():
             assert long.fit_config(c) == {**like.fit_config(c), **knobs}
+    # The prior-plus-selection recipe again, on seeds no variant has used.
+    fresh = load_grid(GRIDS / "hopper_still_select_sb3_fresh.toml")
+    picked = load_grid(GRIDS / "hopper_still_select_sb3.toml")
+    assert fresh.seeds == [5, 6, 7, 8, 9] and not set(fresh.seeds) & set(picked.seeds)
+    for knob in ("envs", "variants", "noise", "timesteps", "eval_episodes", "ppo", "fit",
+                 "select_every", "select_episodes"):  # fmt: skip
+        assert getattr(fresh, knob) == getattr(picked, knob), knob
 
 
 def _grid_file(tmp_path, body: str):
