@@ -90,6 +90,7 @@ def breakdown(model: RewardModel, n: int) -> dict[str, float]:
     session = model._session  # the onnxruntime rows time the session whatever the backend
     one = obs[None].astype(np.float32)
     batch = np.repeat(one, N_ENVS, axis=0)
+    batch64 = np.repeat(obs[None], N_ENVS, axis=0)  # float64, as the vector env gives
 
     def env_step():
         if env.step(a)[3]:
@@ -105,8 +106,9 @@ def breakdown(model: RewardModel, n: int) -> dict[str, float]:
         if truncated:
             env.reset()
 
-    # The vector step split in two: how long the 8 env steps and the batched call take
-    # when they alternate, against the env steps alone.
+    # The vector step split in two: how long the 8 env steps and the vector wrapper's
+    # batched reward call (RewardModel._rewards64) take when they alternate, against
+    # the env steps alone.
     vec = gym.vector.SyncVectorEnv([lambda: gym.make(ENV_ID)] * N_ENVS)
     acts = np.random.default_rng(1).uniform(-1, 1, (n // 4, N_ENVS, 6)).astype(np.float32)
     vec.reset(seed=0)
@@ -117,7 +119,7 @@ def breakdown(model: RewardModel, n: int) -> dict[str, float]:
             t0 = time.perf_counter()
             o = vec.step(x)[0]
             t1 = time.perf_counter()
-            model(o)
+            model._rewards64(o, None)
             t_inf += time.perf_counter() - t1
             t_env += t1 - t0
     vec.close()
@@ -125,7 +127,7 @@ def breakdown(model: RewardModel, n: int) -> dict[str, float]:
     return {
         "vector_step_alone_us": alone,
         "vector_step_alternating_us": t_env / steps * 1e6,
-        "model_call_8_alternating_us": t_inf / steps * 1e6,
+        "vector_rewards_8_alternating_us": t_inf / steps * 1e6,
         "env_step_us": per_call_us(env_step, n),
         "wrapped_step_us": per_call_us(wrapped_step, n),
         "step_then_reward_one_us": per_call_us(step_then_reward, n),
@@ -133,6 +135,7 @@ def breakdown(model: RewardModel, n: int) -> dict[str, float]:
         "reward_one_us": per_call_us(lambda: model.reward_one(obs), n),
         "session_run_8_us": per_call_us(lambda: session.run(["reward"], {"obs": batch}), n),
         "model_call_8_us": per_call_us(lambda: model(batch), n),
+        "vector_rewards_8_us": per_call_us(lambda: model._rewards64(batch64, None), n),
     }
 
 
@@ -239,11 +242,13 @@ def markdown(results: dict[str, dict]) -> str:
         ("`InferenceSession.run`, batch 8", "session_run_8_us"),
         ("`RewardModel.__call__`, batch 8 (shape checks, float32 cast, isfinite)",
          "model_call_8_us"),
+        ("the vector wrapper's reward call (`RewardModel._rewards64`), batch 8",
+         "vector_rewards_8_us"),
         ("8-env SyncVectorEnv step, alone", "vector_step_alone_us"),
         ("the same step, alternating with the batched reward call",
          "vector_step_alternating_us"),
-        ("`RewardModel.__call__`, batch 8, alternating with vector steps",
-         "model_call_8_alternating_us"),
+        ("the vector wrapper's reward call, batch 8, alternating with vector steps",
+         "vector_rewards_8_alternating_us"),
     ]
 
     def val(b: dict, key: str | None) -> float:
@@ -286,6 +291,9 @@ entry) costs a few microseconds a step (the bookkeeping row is a difference of t
 medians, so it is within this machine's noise). On onnxruntime the rest is its fixed
 cost per call, larger between two MuJoCo steps than with hot caches; the linear net's
 folded numpy form (the default backend for it) is one `numpy.dot` and a `math.tanh`.
+For a batch, the vector wrapper calls `RewardModel._rewards64`: on that form, a dot,
+the bias, the tanh, the shift and a dot as the NaN check, in float64, without
+`__call__`'s casts (other backends get `__call__`'s rewards, widened).
 The `InferenceSession.run` rows time the onnxruntime session in every column. For the
 2x256 MLP, inference between two MuJoCo steps costs more than the same call with hot
 caches: the net's ~280 KB of float32 weights are out of L1 after the simulator has

@@ -366,6 +366,8 @@ class AffineTanh:
 
     Attributes:
         terms: the number of terms ``j`` (1 for a single linear net with a tanh).
+        bounded: whether every term has a tanh and ``sum_j |u_j| + |t| < 1e38``, so a
+            reward is finite unless an input is NaN (or infinite where a weight is 0).
     """
 
     def __init__(self, A: np.ndarray, c: np.ndarray, g: np.ndarray, u: np.ndarray, t: float,
@@ -382,7 +384,7 @@ class AffineTanh:
         self._obs_w = np.ascontiguousarray(A[:obs_dim])
         self._act_w = np.ascontiguousarray(A[obs_dim:]) if A.shape[0] > obs_dim else None
         self._c, self._g, self._u, self._t = c, g, u, float(t)
-        self._bounded = bool(g.all()) and float(np.abs(u).sum()) + abs(self._t) < 1e38
+        self.bounded = bool(g.all()) and float(np.abs(u).sum()) + abs(self._t) < 1e38
         if self.terms == 1:  # the common case: plain floats, math.tanh
             self._w1 = self._obs_w[:, 0].copy()
             self._a1 = None if self._act_w is None else self._act_w[:, 0].copy()
@@ -449,6 +451,24 @@ class AffineTanh:
             >>> compile_affine(p.read_bytes(), "obs", None, 2, 0).batch(np.ones((3, 2)))
             array([3., 3., 3.], dtype=float32)
         """
+        out = self.values(obs, act)
+        if self.bounded:  # tanh terms only: the cast cannot overflow
+            return out.astype(np.float32)
+        with np.errstate(over="ignore"):  # beyond float32's range: inf, as onnxruntime's
+            return out.astype(np.float32)
+
+    def values(self, obs: np.ndarray, act: np.ndarray | None = None) -> np.ndarray:
+        """The float64 rewards of ``(N, obs_dim)`` rows, as :meth:`one` computes them
+        (:meth:`batch` rounds them to float32). A new array each call.
+
+        Example:
+            >>> import pathlib, tempfile
+            >>> from gym_drex.testing import make_linear_model
+            >>> p = make_linear_model(pathlib.Path(tempfile.mkdtemp()) / "m.onnx", obs_dim=2,
+            ...                       weights=np.array([0.1, 0.2]), tanh=False)
+            >>> compile_affine(p.read_bytes(), "obs", None, 2, 0).values(np.ones((2, 2)))
+            array([0.3, 0.3])
+        """
         if self.terms == 1:
             out = np.dot(obs, self._w1)
             if self._a1 is not None:
@@ -456,7 +476,8 @@ class AffineTanh:
             out += self._c1
             if self._tanh1:
                 np.tanh(out, out=out)
-            out *= self._u1
+            if self._u1 != 1.0:  # each ufunc call costs ~0.4 us; the exported scale is 1
+                out *= self._u1
             out += self._t
         else:
             z = obs @ self._obs_w
@@ -469,10 +490,7 @@ class AffineTanh:
                 z[:, self._g] = np.tanh(z[:, self._g])
             out = z @ self._u
             out += self._t
-        if self._bounded:  # tanh terms only: the cast cannot overflow
-            return out.astype(np.float32)
-        with np.errstate(over="ignore"):  # beyond float32's range: inf, as onnxruntime's
-            return out.astype(np.float32)
+        return out
 
 
 def compile_affine(

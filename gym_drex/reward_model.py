@@ -379,6 +379,30 @@ class RewardModel:
             self._raise_nonfinite(np.flatnonzero(~np.isfinite(out)), out)
         return out.astype(np.float32, copy=False)
 
+    def _rewards64(self, obs: np.ndarray, act: np.ndarray | None) -> np.ndarray:
+        """A batch's rewards as a new float64 array: the vector wrapper's path.
+
+        On the numpy backend with tanh-bounded terms (the bundled linear nets), and for
+        float arrays of the right shape, the rewards are computed as :meth:`reward_one`
+        computes them, in float64 without the float32 rounding of :meth:`__call__`, and
+        one dot product tests them all for NaN. That is four numpy calls fewer than
+        ``self(obs, act).astype(np.float64)``, which is what every other case gets,
+        with its checks and errors.
+        """
+        fast = self._fast
+        if (fast is not None and fast.bounded and obs.__class__ is np.ndarray
+                and obs.dtype.kind == "f" and obs.ndim == 2 and obs.shape[1] == self.obs_dim
+                and (act is None) is (self._act_name is None)
+                and (act is None or (act.__class__ is np.ndarray and act.dtype.kind == "f"
+                                     and act.shape == (obs.shape[0], self.act_dim)))):  # fmt: skip
+            out = fast.values(obs, act)
+            # Bounded terms keep |out| below 1e38, so out @ out cannot overflow: it is
+            # NaN exactly when a reward is.
+            if math.isfinite(out @ out):
+                return out
+            self._raise_nonfinite(np.flatnonzero(~np.isfinite(out)), out)
+        return self(obs, act).astype(np.float64)
+
     def reward_one(self, obs: Any, act: Any = None) -> float:
         """Reward of one transition: the fast path the single-env wrapper uses.
 

@@ -50,8 +50,8 @@ def _identity(x: Any) -> Any:
 
 def _batch_flattener(space: spaces.Space, n: int):
     """A batch of ``n`` samples (as a vector env returns them) -> ``(n, flat_dim)``."""
-    if isinstance(space, spaces.Box):
-        return lambda batch: np.reshape(batch, (n, -1))
+    if isinstance(space, spaces.Box):  # the method: np.reshape's dispatch costs ~1 us
+        return lambda batch: np.asarray(batch).reshape(n, -1)
     if isinstance(space, spaces.Dict) and all(
         isinstance(s, spaces.Box) for s in space.spaces.values()
     ):
@@ -223,12 +223,12 @@ class LearnedRewardVectorWrapper(VectorWrapper):
         if self.autoreset_mode is AutoresetMode.SAME_STEP:
             ended = np.logical_or(terminations, truncations)
             if ended.any():
-                flat = np.array(flat, dtype=np.float32)  # never write into the env's buffer
+                flat = np.array(flat, dtype=np.float64)  # never write into the env's buffer
                 final = info.get("final_obs")
                 for i in np.flatnonzero(ended):
                     flat[i] = self._flat_one(final[i])
         acts = None if self._flat_act is None else self._flat_act(actions)
-        rewards = self.reward_model(flat, acts).astype(np.float64)
+        rewards = self.reward_model._rewards64(flat, acts)  # a new array, ours to mask
         if self.autoreset_mode is AutoresetMode.NEXT_STEP:
             rewards[self._resetting] = 0.0  # cheaper than testing .any() first
             self._resetting = np.logical_or(terminations, truncations)

@@ -64,9 +64,14 @@ def test_exported_graphs_fold_and_agree_with_onnxruntime(tmp_path, kw):
     act = rng.normal(0, 1, (200, act_dim)) if act_dim else None
     want = _ort(path, obs, act)
     np.testing.assert_allclose(fast.batch(obs, act), want, rtol=1e-5, atol=1e-5)
+    values = fast.values(obs, act)  # float64: batch is these, rounded to float32
+    assert values.dtype == np.float64
+    np.testing.assert_array_equal(fast.batch(obs, act), values.astype(np.float32))
     for i in range(5):
         one = fast.one(obs[i], None if act is None else act[i])
         assert isinstance(one, float) and abs(one - want[i]) < 1e-5
+        assert one == pytest.approx(values[i], rel=1e-12, abs=1e-12)
+    assert fast.bounded is all(o == "tanh" for o in kw.get("outputs", ("tanh",)))
     # Identity terms are merged into one: a mixed ensemble has its tanh terms plus one.
     n_tanh = sum(o == "tanh" for o in
                  [kw.get("outputs", ("tanh",))[m % len(kw.get("outputs", ("tanh",)))]
@@ -82,6 +87,38 @@ def test_bundled_linear_models_use_numpy(folder):
     obs = np.random.default_rng(0).normal(0, 1, (64, fast.obs_dim))
     np.testing.assert_allclose(fast(obs), slow(obs), rtol=1e-5, atol=1e-4)
     assert abs(fast.reward_one(obs[0]) - slow.reward_one(obs[0])) < 1e-4
+
+
+def test_the_vector_path_is_reward_one_in_float64(tmp_path):
+    """RewardModel._rewards64, which the vector wrapper calls: on the numpy backend with
+    bounded terms, float64 rewards equal to reward_one's; every other case is
+    __call__'s float32 rewards, widened."""
+    model = RewardModel.load(bundled_models_dir() / "halfcheetah")
+    obs = np.random.default_rng(0).normal(0, 1, (8, 17))
+    got = model._rewards64(obs, None)
+    assert got.dtype == np.float64 and got is not model._rewards64(obs, None)
+    np.testing.assert_allclose(got, [model.reward_one(o) for o in obs], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(got, model(obs), rtol=1e-6)
+    bad = obs.copy()
+    bad[3, 0] = np.nan
+    with pytest.raises(ValueError, match=r"should return finite rewards. Received 1 "):
+        model._rewards64(bad, None)
+    others = [
+        (RewardModel.load(bundled_models_dir() / "halfcheetah", backend="onnxruntime"), obs),
+        (model, obs.astype(np.int64)),  # integer rows: __call__ casts them
+        (RewardModel.load(make_linear_model(tmp_path / "lin.onnx", tanh=False)), obs),
+    ]
+    for other, rows in others:
+        np.testing.assert_array_equal(other._rewards64(rows, None),
+                                      other(rows).astype(np.float64))  # fmt: skip
+    with pytest.raises(ValueError, match=r"`obs` should have shape \(N, 17\)"):
+        model._rewards64(obs[:, :5], None)
+    with_act = RewardModel.load(make_linear_model(tmp_path / "act.onnx", obs_dim=3, act_dim=2))
+    o, a = np.ones((4, 3)), np.full((4, 2), 0.5)
+    np.testing.assert_allclose(with_act._rewards64(o, a), [with_act.reward_one(o[0], a[0])] * 4,
+                               rtol=1e-12)  # fmt: skip
+    with pytest.raises(ValueError, match="`act` should be given"):
+        with_act._rewards64(o, None)
 
 
 def test_graphs_with_a_hidden_layer_stay_on_onnxruntime(tmp_path):

@@ -182,6 +182,26 @@ def test_vector_next_step_reset_step_gets_zero(cheetah_model):
     assert (envs.step(a)[1] != 0).all()
 
 
+def test_vector_rewards_are_the_single_env_rewards_on_numpy(cheetah_model):
+    """On the numpy backend both wrappers compute in float64: the same rewards."""
+    model = RewardModel.load(cheetah_model)
+    assert model.backend == "numpy"
+    envs = LearnedRewardVectorWrapper(gym.make_vec("HalfCheetah-v5", 2), model)
+    singles = [LearnedRewardWrapper(gym.make("HalfCheetah-v5"), model) for _ in range(2)]
+    envs.reset(seed=[3, 4])
+    for i, env in enumerate(singles):
+        env.reset(seed=3 + i)
+    rng = np.random.default_rng(0)
+    previous = None
+    for _ in range(5):
+        a = rng.uniform(-1, 1, (2, 6)).astype(np.float32)
+        rewards = envs.step(a)[1]
+        want = [env.step(a[i])[1] for i, env in enumerate(singles)]
+        np.testing.assert_allclose(rewards, want, rtol=1e-12, atol=0)
+        assert previous is None or not np.shares_memory(rewards, previous)  # a new array
+        previous = rewards
+
+
 def test_vector_dict_observations(make_onnx):
     space = DictEnv.observation_space
     w = np.arange(1.0, 6.0)
