@@ -50,8 +50,8 @@ def _identity(x: Any) -> Any:
 
 def _batch_flattener(space: spaces.Space, n: int):
     """A batch of ``n`` samples (as a vector env returns them) -> ``(n, flat_dim)``."""
-    if isinstance(space, spaces.Box):  # the method: np.reshape's dispatch costs ~1 us
-        return lambda batch: np.asarray(batch).reshape(n, -1)
+    if isinstance(space, spaces.Box):
+        return lambda batch: np.asarray(batch).reshape(n, -1)  # np.reshape's dispatch: ~1 us
     if isinstance(space, spaces.Dict) and all(
         isinstance(s, spaces.Box) for s in space.spaces.values()
     ):
@@ -175,7 +175,10 @@ class LearnedRewardVectorWrapper(VectorWrapper):
         self.reward_model = reward_model
         self.autoreset_mode = mode
         n = env.num_envs
-        self._flat_obs = _batch_flattener(env.single_observation_space, n)
+        space = env.single_observation_space
+        # A vector env's 1-D Box observations are already (n, dim) (the model checks).
+        flat_box = isinstance(space, spaces.Box) and len(space.shape) == 1
+        self._flat_obs = _identity if flat_box else _batch_flattener(space, n)
         self._flat_one = _flattener(env.single_observation_space)
         self._flat_act = (
             _batch_flattener(env.single_action_space, n) if reward_model.uses_action else None
