@@ -266,3 +266,48 @@ def test_shared_starts_refits_from_shared_start_states(tmp_path, monkeypatch):
         with shared_starts.shared_starts(FitConfig.improved(still_pose_level=0.8),
                                          same_start_pairs=True):
             pass
+
+
+def test_raised_offset_raises_the_absorbing_constant_where_the_guard_fires(monkeypatch):
+    """`raised_offset.py`: where the guard would switch to the floor, the absorbing
+    constant is kept and raised so the noisier half scores `margin` standard
+    deviations a step before termination; elsewhere the package's decision stands."""
+    monkeypatch.syspath_prepend(str(BENCH))
+    import numpy as np
+    import raised_offset
+    import torch
+
+    import gym_drex.training.pipeline as pipeline
+    from gym_drex.training.preferences import SnippetBank
+    from gym_drex.training.reward_net import RewardEnsemble, RewardNet
+    from gym_drex.training.rollouts import Rollout
+
+    def case(after: float):
+        """R(s') = s'[0]; both rollouts end at step 2. Before it, the calm one (level
+        0) scores 0.5 a step and the noisy one (0.9) 0.1 and 0.3; after it, `after`."""
+        net = RewardNet(1, hidden=(), output="linear")
+        with torch.no_grad():
+            net.net[0].weight.fill_(1.0), net.net[0].bias.fill_(0.0)
+        rollouts = []
+        for level, (a, b) in ((0.0, (0.5, 0.5)), (0.9, (0.1, 0.3))):
+            obs = np.array([[0.0], [a], [b], [after], [after]], np.float32)
+            rollouts.append(Rollout(obs, np.zeros((4, 1)), np.zeros(4), level, 4, ended=2))
+        return RewardEnsemble([net]), SnippetBank(rollouts), rollouts
+
+    pays, costs = case(0.3), case(0.1)  # ending an episode pays / costs the noisy one
+    before = (pipeline._offset, pipeline._raw_reward)
+    with raised_offset.raised_offset(0.5) as decisions:
+        with pytest.warns(UserWarning, match="using offset='floor'"):  # the package's
+            raised = pipeline._offset(*pays[:2], "linear", "absorbing", pays[2])
+        kept = pipeline._offset(*costs[:2], "linear", "absorbing", costs[2])
+    assert (pipeline._offset, pipeline._raw_reward) == before
+    # The noisy rollout's states before termination: mean 0.2, std 0.1.
+    assert raised["rule"] == "absorbing-raised" and raised["margin"] == 0.5
+    assert raised["value"] == pytest.approx(-0.2 + 0.05)
+    assert raised["absorbing"] == pytest.approx(-0.3) and raised["guard"] == pytest.approx(-0.1)
+    assert raised["noisier_half_before_termination"] == pytest.approx(0.05)
+    assert kept == pipeline._offset(*costs[:2], "linear", "absorbing", costs[2])
+    assert kept["rule"] == "absorbing" and decisions == [raised, kept]
+    with pytest.raises(ValueError, match=r"`margin` should be >= 0. Received -1"):
+        with raised_offset.raised_offset(-1):
+            pass
