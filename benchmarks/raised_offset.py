@@ -28,7 +28,6 @@ report.json) or the preset. The true reward is not read, as in every fit:
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import sys
 from collections.abc import Iterator
@@ -94,18 +93,12 @@ def raised_offset(margin: float = 0.05) -> Iterator[list[dict]]:
 def main(argv: list[str] | None = None) -> int:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from fit_variance import parse_set  # this folder's KNOB=VALUE parser
-    from shared_starts import config_like
+    from shared_starts import config_like, refit_parser
 
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("demos")
-    p.add_argument("-o", "--out", required=True, help="model folder to write")
-    p.add_argument("--like", default=None, help="take the knobs of this model folder")
-    p.add_argument("--preset", choices=["improved", "drex"], default="improved")
+    p = refit_parser(__doc__)
     p.add_argument("--margin", type=float, default=0.05,
                    help="what the noisier half scores before termination, in standard "
                         "deviations of its rewards there (default 0.05)")  # fmt: skip
-    p.add_argument("--set", action="append", default=[], metavar="KNOB=VALUE")
-    p.add_argument("--env", default=None, help="env id (default: the demos' own)")
     args = p.parse_args(argv)
 
     import torch

@@ -135,18 +135,30 @@ def config_like(model_dir: str | None, preset: str, overrides: dict):
     return dataclasses.replace(FitConfig.from_dict(knobs), **overrides)
 
 
-def main(argv: list[str] | None = None) -> int:
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from fit_variance import parse_set  # this folder's KNOB=VALUE parser
+def refit_parser(doc: str) -> argparse.ArgumentParser:
+    """The arguments every refitting probe takes: the demos, ``-o``, ``--like``,
+    ``--preset``, ``--set KNOB=VALUE`` and ``--env``.
 
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    Example:
+        >>> refit_parser("probe").parse_args(["d.npz", "-o", "m", "--set", "seed=1"]).set
+        ['seed=1']
+    """
+    p = argparse.ArgumentParser(description=doc.split("\n\n")[0])
     p.add_argument("demos")
     p.add_argument("-o", "--out", required=True, help="model folder to write")
     p.add_argument("--like", default=None, help="take the knobs of this model folder")
     p.add_argument("--preset", choices=["improved", "drex"], default="improved")
-    p.add_argument("--pairs", choices=["any", "same-start"], default="any")
     p.add_argument("--set", action="append", default=[], metavar="KNOB=VALUE")
     p.add_argument("--env", default=None, help="env id (default: the demos' own)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from fit_variance import parse_set  # this folder's KNOB=VALUE parser
+
+    p = refit_parser(__doc__)
+    p.add_argument("--pairs", choices=["any", "same-start"], default="any")
     args = p.parse_args(argv)
 
     import torch
