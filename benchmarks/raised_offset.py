@@ -37,11 +37,18 @@ RULE = "absorbing-raised"
 
 
 @contextlib.contextmanager
-def raised_offset(margin: float = 0.05) -> Iterator[list[dict]]:
+def raised_offset(margin: float = 0.05, start_env=None) -> Iterator[list[dict]]:
     """Within the block, a fit whose absorbing offset the guard refuses keeps it,
     raised so that the noisier half of the rollouts scores ``margin`` standard
     deviations of its rewards a step before termination. Yields the list of offset
     decisions made in the block (the package's dicts, or the raised ones).
+
+    With ``start_env`` (the fit's env, with its standard termination), an absorbing
+    constant, raised or not, is lifted further where needed so that what a starting
+    policy sees, the reset pose held and the zero-action rollout
+    (:func:`gym_drex.training.report.idle_scores`), scores at least that margin a
+    step too, never above the floor (+1 for a tanh reward): rule
+    ``"absorbing-start"``.
 
     Example:
         >>> with raised_offset(0.05) as decisions:  # doctest: +SKIP
@@ -80,6 +87,8 @@ def raised_offset(margin: float = 0.05) -> Iterator[list[dict]]:
                 "guard": res["noisier_half_before_termination"],
                 "margin": margin,
             }
+        if start_env is not None and res["rule"] in ("absorbing", RULE):
+            res = _lift_for_start(res, reward, output, start_env, margin * float(means[1].std()))
         decisions.append(res)
         return res
 
@@ -88,6 +97,30 @@ def raised_offset(margin: float = 0.05) -> Iterator[list[dict]]:
         yield decisions
     finally:
         pipeline._offset = offset
+
+
+def _lift_for_start(res: dict, reward, output: str, env, least: float) -> dict:
+    """``res`` with its value lifted until the reset pose held and the zero-action
+    rollout score at least ``least`` a step (capped at the floor for tanh)."""
+    import numpy as np
+    import torch
+
+    from gym_drex.training.report import idle_scores
+
+    def raw(obs, acts):
+        with torch.no_grad():
+            return reward.members(torch.as_tensor(obs), None).mean(0).numpy()
+
+    idle = idle_scores(raw, env, np.zeros((1, env.observation_space.shape[0]), np.float32))
+    start = min(idle["reset_pose"], idle["zero_action"]) + res["value"]
+    value = res["value"] + max(0.0, least - start)
+    if output == "tanh":
+        value = min(value, 1.0)
+    if value == res["value"]:
+        return res
+    return {**res, "rule": "absorbing-start", "value": value, "before_start_lift": res["value"],
+            "start": {"reset_pose": idle["reset_pose"] + value,
+                      "zero_action": idle["zero_action"] + value, "least": least}}  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -99,16 +132,29 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--margin", type=float, default=0.05,
                    help="what the noisier half scores before termination, in standard "
                         "deviations of its rewards there (default 0.05)")  # fmt: skip
+    p.add_argument("--lift-start", action="store_true",
+                   help="also lift an absorbing constant until the reset pose held and the "
+                        "zero-action rollout score at least the margin")  # fmt: skip
     args = p.parse_args(argv)
 
+    import gymnasium as gym
     import torch
 
     from gym_drex import fit
+    from gym_drex.demos import Demonstrations
 
     torch.set_num_threads(1)
     config = config_like(args.like, args.preset, parse_set(args.set))
-    with raised_offset(args.margin) as decisions:
-        res = fit(args.demos, env_id=args.env, config=config, out_dir=args.out, force=True)
+    env = None
+    if args.lift_start:
+        demos = Demonstrations.load(args.demos)
+        env = gym.make(args.env or demos.env_id, **(demos.env_kwargs or {}))
+    try:
+        with raised_offset(args.margin, start_env=env) as decisions:
+            res = fit(args.demos, env_id=args.env, config=config, out_dir=args.out, force=True)
+    finally:
+        if env is not None:
+            env.close()
     rep = res.report
     idle = rep.get("idle") or {}
     print(f"{args.out}: offset {decisions[-1]}, idle ratio {idle.get('ratio')}, "
