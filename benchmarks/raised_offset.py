@@ -11,7 +11,10 @@ as one at -0.5 (Walker2d's bundled fit: -0.139). This probe refits a model with 
 continuous rule in its place: keep the absorbing constant and raise it just enough
 that the noisier half scores ``margin`` (a fraction of the standard deviation of
 its rewards before termination) a step before terminating. Fits whose guard does
-not fire are unchanged, to the byte.
+not fire are unchanged, to the byte. With ``--lift-start`` an absorbing constant,
+raised or not, is also lifted until the reset pose held and the zero-action rollout
+score that margin a step, never above the floor (rewards that read the action are
+not supported there).
 
 It changes no package code: ``pipeline._offset`` is wrapped for the one fit, in this
 process, and ``pipeline._raw_reward`` is watched during each call to read the two
@@ -102,6 +105,7 @@ def raised_offset(margin: float = 0.05, start_env=None) -> Iterator[list[dict]]:
 def _lift_for_start(res: dict, reward, output: str, env, least: float) -> dict:
     """``res`` with its value lifted until the reset pose held and the zero-action
     rollout score at least ``least`` a step (capped at the floor for tanh)."""
+    import gymnasium as gym
     import numpy as np
     import torch
 
@@ -111,7 +115,8 @@ def _lift_for_start(res: dict, reward, output: str, env, least: float) -> dict:
         with torch.no_grad():
             return reward.members(torch.as_tensor(obs), None).mean(0).numpy()
 
-    idle = idle_scores(raw, env, np.zeros((1, env.observation_space.shape[0]), np.float32))
+    dummy_demos = np.zeros((1, gym.spaces.flatdim(env.observation_space)), np.float32)
+    idle = idle_scores(raw, env, dummy_demos)  # only its two start figures are read
     start = min(idle["reset_pose"], idle["zero_action"]) + res["value"]
     value = res["value"] + max(0.0, least - start)
     if output == "tanh":
