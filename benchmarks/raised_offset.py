@@ -11,10 +11,11 @@ as one at -0.5 (Walker2d's bundled fit: -0.139). This probe refits a model with 
 continuous rule in its place: keep the absorbing constant and raise it just enough
 that the noisier half scores ``margin`` (a fraction of the standard deviation of
 its rewards before termination) a step before terminating. Fits whose guard does
-not fire are unchanged, to the byte. With ``--lift-start`` an absorbing constant,
-raised or not, is also lifted until the reset pose held and the zero-action rollout
-score that margin a step, never above the floor (rewards that read the action are
-not supported there).
+not fire are unchanged, to the byte. ``--lift-start`` (also lift the constant until
+the reset pose held and the zero-action rollout score that margin a step, never
+above the floor) became the package's ``offset = "lifted"`` in the fifteenth
+session (``gym-drex fit --offset lifted``); the flag now runs that rule, which
+rebuilds the probe's models (benchmarks/RESULTS.md).
 
 It changes no package code: ``pipeline._offset`` is wrapped for the one fit, in this
 process, and ``pipeline._raw_reward`` is watched during each call to read the two
@@ -40,18 +41,11 @@ RULE = "absorbing-raised"
 
 
 @contextlib.contextmanager
-def raised_offset(margin: float = 0.05, start_env=None) -> Iterator[list[dict]]:
+def raised_offset(margin: float = 0.05) -> Iterator[list[dict]]:
     """Within the block, a fit whose absorbing offset the guard refuses keeps it,
     raised so that the noisier half of the rollouts scores ``margin`` standard
     deviations of its rewards a step before termination. Yields the list of offset
     decisions made in the block (the package's dicts, or the raised ones).
-
-    With ``start_env`` (the fit's env, with its standard termination), an absorbing
-    constant, raised or not, is lifted further where needed so that what a starting
-    policy sees, the reset pose held and the zero-action rollout
-    (:func:`gym_drex.training.report.idle_scores`), scores at least that margin a
-    step too, never above the floor (+1 for a tanh reward): rule
-    ``"absorbing-start"``.
 
     Example:
         >>> with raised_offset(0.05) as decisions:  # doctest: +SKIP
@@ -64,7 +58,7 @@ def raised_offset(margin: float = 0.05, start_env=None) -> Iterator[list[dict]]:
     offset, raw = pipeline._offset, pipeline._raw_reward
     decisions: list[dict] = []
 
-    def watched_offset(reward, bank, output, rule, rollouts):
+    def watched_offset(reward, bank, output, rule, rollouts, **kw):
         means: list = []
 
         def watched_raw(reward_, bank_, mask):
@@ -74,7 +68,7 @@ def raised_offset(margin: float = 0.05, start_env=None) -> Iterator[list[dict]]:
 
         pipeline._raw_reward = watched_raw
         try:
-            res = offset(reward, bank, output, rule, rollouts)
+            res = offset(reward, bank, output, rule, rollouts, **kw)
         finally:
             pipeline._raw_reward = raw
         guard_fired = (rule == "absorbing" and res["rule"] == "floor"
@@ -90,8 +84,6 @@ def raised_offset(margin: float = 0.05, start_env=None) -> Iterator[list[dict]]:
                 "guard": res["noisier_half_before_termination"],
                 "margin": margin,
             }
-        if start_env is not None and res["rule"] in ("absorbing", RULE):
-            res = _lift_for_start(res, reward, output, start_env, margin * float(means[1].std()))
         decisions.append(res)
         return res
 
@@ -100,32 +92,6 @@ def raised_offset(margin: float = 0.05, start_env=None) -> Iterator[list[dict]]:
         yield decisions
     finally:
         pipeline._offset = offset
-
-
-def _lift_for_start(res: dict, reward, output: str, env, least: float) -> dict:
-    """``res`` with its value lifted until the reset pose held and the zero-action
-    rollout score at least ``least`` a step (capped at the floor for tanh)."""
-    import gymnasium as gym
-    import numpy as np
-    import torch
-
-    from gym_drex.training.report import idle_scores
-
-    def raw(obs, acts):
-        with torch.no_grad():
-            return reward.members(torch.as_tensor(obs), None).mean(0).numpy()
-
-    dummy_demos = np.zeros((1, gym.spaces.flatdim(env.observation_space)), np.float32)
-    idle = idle_scores(raw, env, dummy_demos)  # only its two start figures are read
-    start = min(idle["reset_pose"], idle["zero_action"]) + res["value"]
-    value = res["value"] + max(0.0, least - start)
-    if output == "tanh":
-        value = min(value, 1.0)
-    if value == res["value"]:
-        return res
-    return {**res, "rule": "absorbing-start", "value": value, "before_start_lift": res["value"],
-            "start": {"reset_pose": idle["reset_pose"] + value,
-                      "zero_action": idle["zero_action"] + value, "least": least}}  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -138,31 +104,31 @@ def main(argv: list[str] | None = None) -> int:
                    help="what the noisier half scores before termination, in standard "
                         "deviations of its rewards there (default 0.05)")  # fmt: skip
     p.add_argument("--lift-start", action="store_true",
-                   help="also lift an absorbing constant until the reset pose held and the "
-                        "zero-action rollout score at least the margin")  # fmt: skip
+                   help="run the package's offset 'lifted' instead (gym-drex fit --offset "
+                        "lifted; its margin is the package's 0.05)")  # fmt: skip
     args = p.parse_args(argv)
 
-    import gymnasium as gym
+    import dataclasses
+
     import torch
 
     from gym_drex import fit
-    from gym_drex.demos import Demonstrations
 
     torch.set_num_threads(1)
     config = config_like(args.like, args.preset, parse_set(args.set))
-    env = None
     if args.lift_start:
-        demos = Demonstrations.load(args.demos)
-        env = gym.make(args.env or demos.env_id, **(demos.env_kwargs or {}))
-    try:
-        with raised_offset(args.margin, start_env=env) as decisions:
+        if args.margin != 0.05:
+            p.error("--margin is the package's 0.05 with --lift-start")
+        config = dataclasses.replace(config, offset="lifted")
+        res = fit(args.demos, env_id=args.env, config=config, out_dir=args.out, force=True)
+        decision = res.report["offset"]
+    else:
+        with raised_offset(args.margin) as decisions:
             res = fit(args.demos, env_id=args.env, config=config, out_dir=args.out, force=True)
-    finally:
-        if env is not None:
-            env.close()
+        decision = decisions[-1]
     rep = res.report
     idle = rep.get("idle") or {}
-    print(f"{args.out}: offset {decisions[-1]}, idle ratio {idle.get('ratio')}, "
+    print(f"{args.out}: offset {decision}, idle ratio {idle.get('ratio')}, "
           f"held-out r {rep['held_out']['pearson']:.3f}")
     return 0
 

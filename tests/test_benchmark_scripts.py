@@ -313,29 +313,13 @@ def test_raised_offset_raises_the_absorbing_constant_where_the_guard_fires(monke
             pass
 
 
-def test_raised_offset_lifts_the_constant_for_a_starting_policy(monkeypatch):
-    """`raised_offset.py --lift-start`: the constant is lifted until the reset pose held
-    and the zero-action rollout score the margin, capped at the floor for tanh, and
-    left alone where they already do."""
+def test_raised_offset_lift_start_is_the_package_rule(monkeypatch, capsys):
+    """`raised_offset.py --lift-start` runs the package's offset "lifted" (its margin
+    is fixed), so a margin of its own is refused before anything is fitted."""
     monkeypatch.syspath_prepend(str(BENCH))
-    import gymnasium as gym
     import raised_offset
-    import torch
 
-    from gym_drex.training.reward_net import RewardEnsemble, RewardNet
-
-    net = RewardNet(3, hidden=(), output="linear")  # Pendulum: R = cos(angle) - 2
-    with torch.no_grad():
-        net.net[0].weight.copy_(torch.tensor([[1.0, 0.0, 0.0]])), net.net[0].bias.fill_(-2.0)
-    reward, env = RewardEnsemble([net]), gym.make("Pendulum-v1")
-    res = {"rule": "absorbing", "value": 0.5}
-    lifted = raised_offset._lift_for_start(res, reward, "linear", env, least=0.1)
-    assert lifted["rule"] == "absorbing-start" and lifted["before_start_lift"] == 0.5
-    start = lifted["start"]
-    assert min(start["reset_pose"], start["zero_action"]) == pytest.approx(0.1)
-    assert lifted["value"] > 0.5
-    capped = raised_offset._lift_for_start(res, reward, "tanh", env, least=10.0)
-    assert capped["value"] == 1.0  # never above the floor
-    high = {"rule": "absorbing", "value": 5.0}  # start states already score >= 2
-    assert raised_offset._lift_for_start(high, reward, "linear", env, least=0.1) is high
-    env.close()
+    with pytest.raises(SystemExit) as e:
+        raised_offset.main(["demos.npz", "-o", "out", "--lift-start", "--margin", "0.1"])
+    assert e.value.code == 2
+    assert "--margin is the package's 0.05 with --lift-start" in capsys.readouterr().err

@@ -351,11 +351,21 @@ def test_absorbing_offset_zeroes_the_states_after_termination(monkeypatch):
     assert floor.report["reward_offset"] == 1.0
     np.testing.assert_allclose(floor.predict(after) - 1.0, res.predict(after)
                                - res.report["reward_offset"], atol=1e-6)  # fmt: skip
+    # And with "lifted": the same net, its constant between the absorbing one and +1,
+    # and what a starting policy sees scoring at least the margin.
+    lifted = gym_drex.fit(demos, config=dataclasses.replace(cfg, offset="lifted"))
+    info = lifted.report["offset"]
+    assert lifted.report["config"]["offset"] == "lifted" and info["rule"] in ("absorbing", "lifted")
+    assert res.report["reward_offset"] <= lifted.report["reward_offset"] <= 1.0
+    np.testing.assert_allclose(lifted.predict(after) - lifted.report["reward_offset"],
+                               res.predict(after) - res.report["reward_offset"], atol=1e-6)  # fmt: skip
+    if info["rule"] == "lifted" and lifted.report["reward_offset"] < 1.0:
+        assert info["start"] >= info["least"] - 1e-9
 
 
-def _offset_case(after_value: float):
+def _offset_case(after_value: float, noisy: tuple[float, float] = (0.2, 0.2)):
     """Two rollouts of R(s') = s'[0]: before each one's termination at step 2 the
-    states score 0.5 (level 0) and 0.2 (level 0.9); after it, ``after_value``."""
+    states score 0.5 (level 0) and ``noisy`` (level 0.9); after it, ``after_value``."""
     import torch
 
     from gym_drex.training.preferences import SnippetBank
@@ -366,8 +376,8 @@ def _offset_case(after_value: float):
     with torch.no_grad():
         net.net[0].weight.fill_(1.0), net.net[0].bias.fill_(0.0)
     rollouts = []
-    for level, before in ((0.0, 0.5), (0.9, 0.2)):
-        obs = np.array([[0.0], [before], [before], [after_value], [after_value]], np.float32)
+    for level, (a, b) in ((0.0, (0.5, 0.5)), (0.9, noisy)):
+        obs = np.array([[0.0], [a], [b], [after_value], [after_value]], np.float32)
         rollouts.append(Rollout(obs, np.zeros((4, 1)), np.zeros(4), level, 4, ended=2))
     return RewardEnsemble([net]), SnippetBank(rollouts), rollouts
 
@@ -390,6 +400,67 @@ def test_absorbing_offset_falls_back_where_ending_an_episode_would_pay():
     assert info["noisier_half_before_termination"] == pytest.approx(-0.1)
     with pytest.warns(UserWarning, match="using offset='floor'"):
         assert pipeline._offset(reward, bank, "tanh", "absorbing", rollouts)["value"] == 1.0
+
+
+def test_lifted_offset_raises_the_constant_only_as_far_as_the_guard_needs(recwarn):
+    """Offset "lifted" where the absorbing guard fires: not +1 but the absorbing
+    constant raised until the noisier rollout scores LIFT_MARGIN of its std a step."""
+    reward, bank, rollouts = _offset_case(after_value=0.3, noisy=(0.1, 0.3))
+    info = pipeline._offset(reward, bank, "tanh", "lifted", rollouts)
+    least = pipeline.LIFT_MARGIN * 0.1  # the noisy rollout's rewards: mean 0.2, std 0.1
+    assert info["rule"] == "lifted" and info["value"] == pytest.approx(-0.2 + least)
+    assert info["absorbing"] == pytest.approx(-0.3) and info["guard"] == pytest.approx(-0.1)
+    assert info["noisier_half_before_termination"] == pytest.approx(least)
+    assert info["start"] is None and info["floor"] == 1.0
+    assert not [w for w in recwarn if "offset" in str(w.message)]  # no fallback, no warning
+    # A linear net's floor, minus the smallest reward on the rollouts (0.1), caps it.
+    linear = pipeline._offset(reward, bank, "linear", "lifted", rollouts)
+    assert linear["value"] == pytest.approx(-0.2 + least) and linear["floor"] == pytest.approx(-0.1)
+    capped = pipeline._offset(reward, bank, "linear", "lifted", rollouts, start=-5.0)
+    assert capped["value"] == pytest.approx(-0.1)
+
+
+def test_lifted_offset_keeps_an_absorbing_constant_that_passes_both_tests():
+    reward, bank, rollouts = _offset_case(after_value=0.1, noisy=(0.1, 0.3))
+    absorbing = pipeline._offset(reward, bank, "tanh", "absorbing", rollouts)
+    for start in (None, 0.5):  # 0.5 - 0.1: the start states already score the margin
+        kept = pipeline._offset(reward, bank, "tanh", "lifted", rollouts, start=start)
+        assert kept["rule"] == "absorbing" and kept["value"] == absorbing["value"]
+
+
+def test_lifted_offset_lifts_the_constant_for_a_starting_policy():
+    """A starting policy's states (raw score ``start``) are lifted to the margin, and
+    the constant never goes above the floor."""
+    reward, bank, rollouts = _offset_case(after_value=0.1, noisy=(0.1, 0.3))
+    least = pipeline.LIFT_MARGIN * 0.1
+    info = pipeline._offset(reward, bank, "tanh", "lifted", rollouts, start=-0.5)
+    assert info["rule"] == "lifted" and info["value"] == pytest.approx(0.5 + least)
+    assert info["start"] == pytest.approx(least) and info["absorbing"] == pytest.approx(-0.1)
+    high = pipeline._offset(reward, bank, "tanh", "lifted", rollouts, start=-5.0)
+    assert high["value"] == 1.0 and high["start"] == pytest.approx(-4.0)  # capped at +1
+
+
+def test_start_score_is_the_lower_of_the_reset_pose_and_zero_actions():
+    """What the lift reads: the raw reward (no offset) of the reset pose held and the
+    zero-action rollout, the lower of the two; None without a Box action space."""
+    import torch
+
+    from gym_drex.training.report import idle_scores
+    from gym_drex.training.reward_net import RewardEnsemble, RewardNet
+
+    net = RewardNet(3, hidden=(), output="linear")  # Pendulum: R = cos(angle) - 2
+    with torch.no_grad():
+        net.net[0].weight.copy_(torch.tensor([[1.0, 0.0, 0.0]])), net.net[0].bias.fill_(-2.0)
+    reward = RewardEnsemble([net], offset=7.0)  # the offset is not read
+    env = gym.make("Pendulum-v1")
+    got = pipeline._start_score(reward, "Pendulum-v1", {}, env.observation_space, False)
+    idle = idle_scores(lambda o, a: o[:, 0] - 2.0, env, np.zeros((1, 3), np.float32), seed=0)
+    assert got == pytest.approx(min(idle["reset_pose"], idle["zero_action"]), abs=1e-6)
+    env.close()
+    cart = gym.make("CartPole-v1")
+    two = RewardEnsemble([RewardNet(4, hidden=(), output="linear")])
+    assert pipeline._start_score(two, "CartPole-v1", {}, cart.observation_space, False) is None
+    cart.close()
 
 
 def test_fit_without_held_out_rollouts(demos, tmp_path):

@@ -35,7 +35,7 @@ def noise_for_actions(noise: str, box_actions: bool) -> str:
 
 
 #: How the trained reward is shifted (``FitConfig.offset``).
-OFFSET_RULES = ("floor", "absorbing")
+OFFSET_RULES = ("floor", "absorbing", "lifted")
 #: Knobs added after results were recorded, with the value that reproduces what ran
 #: before they existed: a recorded config without the knob is compared as if it had it.
 LEGACY_KNOBS: dict[str, Any] = {"offset": "floor"}
@@ -53,15 +53,16 @@ def with_legacy_knobs(recorded: dict[str, Any]) -> dict[str, Any]:
 
 
 def offset_for_env(offset: str, watches_termination: bool) -> str:
-    """The offset rule a fit runs: ``"absorbing"`` needs rollouts that run past the
-    env's termination condition (fixed horizon on an env with a
-    ``terminate_when_unhealthy`` option); elsewhere it is ``"floor"``.
+    """The offset rule a fit runs: ``"absorbing"`` and ``"lifted"`` need rollouts that
+    run past the env's termination condition (fixed horizon on an env with a
+    ``terminate_when_unhealthy`` option); elsewhere they are ``"floor"``.
 
     Example:
-        >>> offset_for_env("absorbing", False), offset_for_env("absorbing", True)
-        ('floor', 'absorbing')
+        >>> offset_for_env("absorbing", False), offset_for_env("lifted", True)
+        ('floor', 'lifted')
     """
-    return "floor" if offset == "absorbing" and not watches_termination else offset
+    needs_termination = offset in ("absorbing", "lifted")
+    return "floor" if needs_termination and not watches_termination else offset
 
 
 #: Seed step between the fits of ``FitConfig.n_fits``: grid seeds below it never share a fit.
@@ -164,7 +165,7 @@ class FitConfig:
         "constants; PPO in envs that terminate does not: the constant sets what a step of "
         "survival is worth against ending the episode.",
     )
-    offset: Literal["floor", "absorbing"] = _f(
+    offset: Literal["floor", "absorbing", "lifted"] = _f(
         "absorbing",
         "The constant added with nonnegative. floor: the reward is >= 0 (tanh + 1; a linear "
         "net minus its smallest value on the rollouts). absorbing "
@@ -172,8 +173,12 @@ class FitConfig:
         "(terminate_when_unhealthy=False), the states after it score 0 on average, so "
         "ending an episode is worth what the rollouts' fallen states were; floor where no "
         "rollout passed one, or where the noisier half of the rollouts would then score "
-        "below 0 before terminating (ending would pay; warned). Preferences cannot see "
-        "the constant; a terminating env's PPO can (README).",
+        "below 0 before terminating (ending would pay; warned). lifted: the absorbing "
+        "constant, raised where that guard fires just until the noisier half scores 0.05 "
+        "std above 0, then lifted until the reset pose held and the zero-action rollout "
+        "score that margin too, never above the floor (a candidate for the preset; "
+        "benchmarks/RESULTS.md). Preferences cannot see the constant; a terminating "
+        "env's PPO can (README).",
     )
     use_action: bool = _f(False, "Reward depends on the action too: R(s', a) instead of R(s').")
     reward_lr: float = _f(1e-2, "Adam learning rate of the reward net (baseline: 1e-4).")

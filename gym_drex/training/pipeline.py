@@ -431,7 +431,11 @@ def _fit_member(
         )  # fmt: skip
         offset_info: dict[str, Any] = {"rule": "none"}
         if config.nonnegative:
-            offset_info = _offset(learned.reward, bank, config.output, config.offset, rollouts)
+            start = None
+            if config.offset == "lifted":
+                start = _start_score(learned.reward, env_id, env_kwargs, obs_space, config.use_action)
+            offset_info = _offset(learned.reward, bank, config.output, config.offset, rollouts,
+                                  start=start)  # fmt: skip
             learned.reward.offset.fill_(offset_info["value"])
         times["reward"] = time.perf_counter() - t
 
@@ -532,9 +536,15 @@ def _validation_rollouts(n: int, per_level: int) -> np.ndarray:
     return mask
 
 
+#: Offset "lifted": how far above 0 the noisier rollouts (before termination) and a
+#: starting policy's states score, in standard deviations of the former's rewards.
+LIFT_MARGIN = 0.05
+
+
 def _offset(
-    reward: RewardEnsemble, bank: SnippetBank, output: str, rule: str, rollouts: list[Rollout]
-) -> dict[str, Any]:
+    reward: RewardEnsemble, bank: SnippetBank, output: str, rule: str, rollouts: list[Rollout],
+    start: float | None = None,
+) -> dict[str, Any]:  # fmt: skip
     """The constant added to the trained reward (``FitConfig.offset``), as ``value``,
     with the rule that set it and the figures it was checked on.
 
@@ -547,12 +557,22 @@ def _offset(
     Walker2d it fell at once; README). Otherwise, or without post-termination states,
     the rule is ``"floor"``: 1 for tanh, else minus the smallest reward over the
     rollouts' observations (>= 0 wherever the rollouts went).
+
+    ``"lifted"``: the absorbing constant, made continuous where that guard would
+    switch to the floor (all or nothing: Walker2d at -0.139 and a Hopper fit at
+    -0.003 both got +1, on which PPO stood). Where the guard fires, it is raised just
+    until the noisier half scores :data:`LIFT_MARGIN` standard deviations of its
+    rewards above 0 a step before termination. Then, with ``start`` (the raw reward
+    of what a starting policy sees: the lower of the reset pose held and the
+    zero-action rollout, :func:`_start_score`), it is lifted further until that
+    scores the same margin. It never goes above the floor. A fit whose absorbing
+    constant passes both tests keeps it (rule ``"absorbing"``, the same model).
     """
     steps = np.arange(bank.obs.shape[1])[None, :]
     real = steps < bank.lengths[:, None]  # no padding
     real[len(rollouts) :] = False  # bank rows past the rollouts: the still pose, not play
     info: dict[str, Any] = {}
-    if rule == "absorbing":
+    if rule in ("absorbing", "lifted"):
         ended = np.full(len(bank.lengths), bank.obs.shape[1])
         ended[: len(rollouts)] = [bank.obs.shape[1] if r.ended is None else r.ended
                                   for r in rollouts]  # fmt: skip
@@ -560,8 +580,12 @@ def _offset(
         if after.any():
             value = -float(_raw_reward(reward, bank, after).mean())
             noisier = (bank.levels >= np.median(bank.levels[: len(rollouts)]))[:, None]
-            before = float(_raw_reward(reward, bank, real & ~after & noisier).mean()) + value
+            pre = _raw_reward(reward, bank, real & ~after & noisier)
+            before = float(pre.mean()) + value
             info = {"noisier_half_before_termination": before}
+            if rule == "lifted":
+                floor = _floor(reward, bank, output, real)
+                return _lifted(value, before, pre, start, floor)
             if before > 0:
                 return {"rule": "absorbing", "value": value, **info}
             warnings.warn(
@@ -570,9 +594,58 @@ def _offset(
                 f"would pay: using offset='floor'",
                 stacklevel=3,
             )
-    if output == "tanh":
-        return {"rule": "floor", "value": 1.0, **info}
-    return {"rule": "floor", "value": -float(_raw_reward(reward, bank, real).min()), **info}
+    return {"rule": "floor", "value": _floor(reward, bank, output, real), **info}
+
+
+def _floor(reward: RewardEnsemble, bank: SnippetBank, output: str, real: np.ndarray) -> float:
+    """Offset ``"floor"``: 1 for tanh, else minus the smallest raw reward on ``real``."""
+    return 1.0 if output == "tanh" else -float(_raw_reward(reward, bank, real).min())
+
+
+def _lifted(
+    value: float, before: float, pre: np.ndarray, start: float | None, floor: float
+) -> dict[str, Any]:
+    """Offset ``"lifted"`` from the absorbing constant ``value``: ``before`` is what
+    the noisier half then scores a step before termination, ``pre`` its raw rewards
+    there, ``start`` a starting policy's raw score (None: not checked)."""
+    least = LIFT_MARGIN * float(pre.std())
+    lifted = value if before > 0 else -float(pre.mean()) + least
+    if start is not None:
+        lifted += max(0.0, least - (start + lifted))
+    lifted = min(lifted, floor)
+    info = {"noisier_half_before_termination": float(pre.mean()) + lifted,
+            "start": None if start is None else start + lifted}  # fmt: skip
+    if lifted == value:
+        return {"rule": "absorbing", "value": value, **info}
+    return {"rule": "lifted", "value": lifted, "absorbing": value, "guard": before,
+            "least": least, "floor": floor, **info}  # fmt: skip
+
+
+def _start_score(
+    reward: RewardEnsemble, env_id: str, env_kwargs: dict[str, Any], obs_space: gym.Space,
+    uses_action: bool,
+) -> float | None:  # fmt: skip
+    """The raw reward (no offset) of what a starting policy sees, for offset
+    ``"lifted"``: the lower of the reset pose held and the zero-action rollout
+    (:func:`idle_scores`, reset seed 0, the env with its own termination). None where
+    the actions are not a Box (no action means "do nothing"). No true reward is read.
+    """
+
+    def raw(obs: np.ndarray, act: np.ndarray | None) -> np.ndarray:
+        with torch.no_grad():
+            a = None if act is None else torch.as_tensor(act)
+            return reward.members(torch.as_tensor(obs), a).mean(0).numpy()
+
+    env = gym.make(env_id, **env_kwargs)
+    try:
+        act_dim = gym.spaces.flatdim(env.action_space)
+        dummy_obs = np.zeros((1, gym.spaces.flatdim(obs_space)), np.float32)
+        dummy_act = np.zeros((1, act_dim), np.float32) if uses_action else None
+        # only the two start figures are read; the dummy demos fill the third
+        idle = idle_scores(raw, env, dummy_obs, dummy_act, uses_action=uses_action, seed=0)
+    finally:
+        env.close()
+    return None if idle is None else min(idle["reset_pose"], idle["zero_action"])
 
 
 def _raw_reward(reward: RewardEnsemble, bank: SnippetBank, mask: np.ndarray) -> np.ndarray:
