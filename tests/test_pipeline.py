@@ -440,6 +440,16 @@ def test_lifted_offset_lifts_the_constant_for_a_starting_policy():
     assert high["value"] == 1.0 and high["start"] == pytest.approx(-4.0)  # capped at +1
 
 
+def test_lifted_offset_without_noisier_steps_before_termination_falls_back():
+    """Where the noisier rollouts end at once there is nothing to lift by: the floor,
+    warned, as with "absorbing" (not a NaN constant)."""
+    reward, bank, rollouts = _offset_case(after_value=0.1)
+    rollouts[1] = dataclasses.replace(rollouts[1], ended=0)
+    with pytest.warns(UserWarning, match="using offset='floor'"):
+        info = pipeline._offset(reward, bank, "tanh", "lifted", rollouts, start=0.0)
+    assert info["rule"] == "floor" and info["value"] == 1.0
+
+
 def test_start_score_is_the_lower_of_the_reset_pose_and_zero_actions():
     """What the lift reads: the raw reward (no offset) of the reset pose held and the
     zero-action rollout, the lower of the two; None without a Box action space."""

@@ -583,7 +583,7 @@ def _offset(
             pre = _raw_reward(reward, bank, real & ~after & noisier)
             before = float(pre.mean()) + value
             info = {"noisier_half_before_termination": before}
-            if rule == "lifted":
+            if rule == "lifted" and pre.size:  # else no figure to lift by: as absorbing
                 floor = _floor(reward, bank, output, real)
                 return _lifted(value, before, pre, start, floor)
             if before > 0:
