@@ -94,10 +94,24 @@ def test_committed_grids_load():
     # The prior-plus-selection recipe again, on seeds no variant has used.
     fresh = load_grid(GRIDS / "hopper_still_select_sb3_fresh.toml")
     picked = load_grid(GRIDS / "hopper_still_select_sb3.toml")
-    assert fresh.seeds == [5, 6, 7, 8, 9] and not set(fresh.seeds) & set(picked.seeds)
-    for knob in ("envs", "variants", "noise", "timesteps", "eval_episodes", "ppo", "fit",
-                 "select_every", "select_episodes"):  # fmt: skip
+    # (seeds 11 and 14 added where offset "lifted" gives another model)
+    assert fresh.seeds == [5, 6, 7, 8, 9, 11, 14] and not set(fresh.seeds) & set(picked.seeds)
+    same = ("envs", "variants", "noise", "timesteps", "eval_episodes", "ppo", "select_every",
+            "select_episodes")  # fmt: skip
+    for knob in (*same, "fit"):
         assert getattr(fresh, knob) == getattr(picked, knob), knob
+    # Offset "lifted" against the recipe on Hopper, and against the preset on Walker2d.
+    lifted = load_grid(GRIDS / "hopper_still_select_lifted_fresh.toml")
+    assert lifted.seeds == [10, 11, 12, 13, 14] and lifted.fit == {**fresh.fit, "offset": "lifted"}
+    floor, lift = (load_grid(GRIDS / f"walker2d_offset_{k}.toml") for k in ("floor", "lifted"))
+    assert floor.fit == {} and lift.fit == {"offset": "lifted"}
+    for knob in same:
+        assert getattr(lifted, knob) == getattr(fresh, knob), knob
+    for knob in (*same, "seeds"):
+        assert getattr(floor, knob) == getattr(lift, knob), knob
+    assert floor.envs == ["Walker2d-v5"] and floor.ppo == "sb3" and floor.select_every is None
+    for c in lift.cells():
+        assert lift.fit_config(c) == {**floor.fit_config(c), "offset": "lifted"}
 
 
 def _grid_file(tmp_path, body: str):
