@@ -12,7 +12,8 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 __all__ = [
-    "FitConfig", "NOISE_TYPES", "PRESETS", "DEFAULT_NOISE", "OFFSET_RULES", "LEGACY_KNOBS",
+    "FitConfig", "NOISE_TYPES", "PRESETS", "DEFAULT_NOISE", "OFFSET_RULES", "TERMINATION_RULES",
+    "LEGACY_KNOBS",
     "FIT_SEED_STRIDE",
     "noise_for_actions", "offset_for_env", "with_legacy_knobs",
 ]  # fmt: skip
@@ -36,6 +37,8 @@ def noise_for_actions(noise: str, box_actions: bool) -> str:
 
 #: How the trained reward is shifted (``FitConfig.offset``).
 OFFSET_RULES = ("floor", "absorbing", "lifted")
+#: The offset rules that read the rollouts' post-termination states.
+TERMINATION_RULES = ("absorbing", "lifted")
 #: Knobs added after results were recorded, with the value that reproduces what ran
 #: before they existed: a recorded config without the knob is compared as if it had it.
 LEGACY_KNOBS: dict[str, Any] = {"offset": "floor"}
@@ -61,8 +64,7 @@ def offset_for_env(offset: str, watches_termination: bool) -> str:
         >>> offset_for_env("absorbing", False), offset_for_env("lifted", True)
         ('floor', 'lifted')
     """
-    needs_termination = offset in ("absorbing", "lifted")
-    return "floor" if needs_termination and not watches_termination else offset
+    return "floor" if offset in TERMINATION_RULES and not watches_termination else offset
 
 
 #: Seed step between the fits of ``FitConfig.n_fits``: grid seeds below it never share a fit.

@@ -30,7 +30,12 @@ from gym_drex._format import CARD_FILENAME, MODEL_FILENAME, atomic_dir, space_to
 from gym_drex.demos import Demonstrations
 from gym_drex.training._mujoco import mujoco_warnings_once
 from gym_drex.training.bc import train_bc
-from gym_drex.training.config import FitConfig, noise_for_actions, offset_for_env
+from gym_drex.training.config import (
+    TERMINATION_RULES,
+    FitConfig,
+    noise_for_actions,
+    offset_for_env,
+)
 from gym_drex.training.export import check_parity, to_onnx
 from gym_drex.training.preferences import SnippetBank, _flat_actions, sample_pairs
 from gym_drex.training.report import fidelity, idle_scores, library_versions, plot_report
@@ -433,7 +438,8 @@ def _fit_member(
         if config.nonnegative:
             start = None
             if config.offset == "lifted":
-                start = _start_score(learned.reward, env_id, env_kwargs, obs_space, config.use_action)
+                start = _start_score(learned.reward, env_id, env_kwargs, obs_space,
+                                     config.use_action)  # fmt: skip
             offset_info = _offset(learned.reward, bank, config.output, config.offset, rollouts,
                                   start=start)  # fmt: skip
             learned.reward.offset.fill_(offset_info["value"])
@@ -572,7 +578,7 @@ def _offset(
     real = steps < bank.lengths[:, None]  # no padding
     real[len(rollouts) :] = False  # bank rows past the rollouts: the still pose, not play
     info: dict[str, Any] = {}
-    if rule in ("absorbing", "lifted"):
+    if rule in TERMINATION_RULES:
         ended = np.full(len(bank.lengths), bank.obs.shape[1])
         ended[: len(rollouts)] = [bank.obs.shape[1] if r.ended is None else r.ended
                                   for r in rollouts]  # fmt: skip
