@@ -357,8 +357,9 @@ def test_absorbing_offset_zeroes_the_states_after_termination(monkeypatch):
     info = lifted.report["offset"]
     assert lifted.report["config"]["offset"] == "lifted" and info["rule"] in ("absorbing", "lifted")
     assert res.report["reward_offset"] <= lifted.report["reward_offset"] <= 1.0
-    np.testing.assert_allclose(lifted.predict(after) - lifted.report["reward_offset"],
-                               res.predict(after) - res.report["reward_offset"], atol=1e-6)  # fmt: skip
+    unshifted = lifted.predict(after) - lifted.report["reward_offset"]
+    np.testing.assert_allclose(unshifted, res.predict(after) - res.report["reward_offset"],
+                               atol=1e-6)  # fmt: skip
     if info["rule"] == "lifted" and lifted.report["reward_offset"] < 1.0:
         assert info["start"] >= info["least"] - 1e-9
 
