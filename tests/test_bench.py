@@ -100,6 +100,12 @@ def test_committed_grids_load():
             "select_episodes")  # fmt: skip
     for knob in (*same, "fit"):
         assert getattr(fresh, knob) == getattr(picked, knob), knob
+    # The preset with selection on the same fresh seeds (no prior).
+    sel_fresh = load_grid(GRIDS / "hopper_select_sb3_fresh.toml")
+    sel = load_grid(GRIDS / "hopper_select_sb3.toml")
+    assert sel_fresh.seeds == [5, 6, 7, 8, 9] and sel_fresh.fit == sel.fit == {}
+    for knob in same:
+        assert getattr(sel_fresh, knob) == getattr(sel, knob), knob
     # Offset "lifted" against the recipe on Hopper, and against the preset on Walker2d.
     lifted = load_grid(GRIDS / "hopper_still_select_lifted_fresh.toml")
     assert lifted.seeds == [10, 11, 12, 13, 14] and lifted.fit == {**fresh.fit, "offset": "lifted"}
