@@ -103,7 +103,7 @@ def test_committed_grids_load():
     # The preset with selection on the same fresh seeds (no prior).
     sel_fresh = load_grid(GRIDS / "hopper_select_sb3_fresh.toml")
     sel = load_grid(GRIDS / "hopper_select_sb3.toml")
-    assert sel_fresh.seeds == [5, 6, 7, 8, 9] and sel_fresh.fit == sel.fit == {}
+    assert sel_fresh.seeds == list(range(5, 15)) and sel_fresh.fit == sel.fit == {}
     for knob in same:
         assert getattr(sel_fresh, knob) == getattr(sel, knob), knob
     # Offset "lifted" against the recipe on Hopper, and against the preset on Walker2d.
