@@ -118,6 +118,13 @@ def test_committed_grids_load():
     assert floor.envs == ["Walker2d-v5"] and floor.ppo == "sb3" and floor.select_every is None
     for c in lift.cells():
         assert lift.fit_config(c) == {**floor.fit_config(c), "offset": "lifted"}
+    # The still-pose prior on Walker2d: the preset's cells at seeds 0-4, one knob added.
+    wstill = load_grid(GRIDS / "walker2d_still.toml")
+    assert wstill.seeds == [0, 1, 2, 3, 4] and wstill.fit == {"still_pose_level": 0.8}
+    for knob in same:
+        assert getattr(wstill, knob) == getattr(floor, knob), knob
+    for c in wstill.cells():
+        assert wstill.fit_config(c) == {**floor.fit_config(c), "still_pose_level": 0.8}
 
 
 def _grid_file(tmp_path, body: str):
