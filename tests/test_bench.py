@@ -98,33 +98,33 @@ def test_committed_grids_load():
     assert fresh.seeds == [5, 6, 7, 8, 9, 11, 14] and not set(fresh.seeds) & set(picked.seeds)
     same = ("envs", "variants", "noise", "timesteps", "eval_episodes", "ppo", "select_every",
             "select_episodes")  # fmt: skip
-    for knob in (*same, "fit"):
-        assert getattr(fresh, knob) == getattr(picked, knob), knob
+    _assert_same_knobs(fresh, picked, (*same, "fit"))
     # The preset with selection on the same fresh seeds (no prior).
     sel_fresh = load_grid(GRIDS / "hopper_select_sb3_fresh.toml")
     sel = load_grid(GRIDS / "hopper_select_sb3.toml")
     assert sel_fresh.seeds == list(range(5, 15)) and sel_fresh.fit == sel.fit == {}
-    for knob in same:
-        assert getattr(sel_fresh, knob) == getattr(sel, knob), knob
+    _assert_same_knobs(sel_fresh, sel, same)
     # Offset "lifted" against the recipe on Hopper, and against the preset on Walker2d.
     lifted = load_grid(GRIDS / "hopper_still_select_lifted_fresh.toml")
     assert lifted.seeds == [10, 11, 12, 13, 14] and lifted.fit == {**fresh.fit, "offset": "lifted"}
     floor, lift = (load_grid(GRIDS / f"walker2d_offset_{k}.toml") for k in ("floor", "lifted"))
     assert floor.fit == {} and lift.fit == {"offset": "lifted"}
-    for knob in same:
-        assert getattr(lifted, knob) == getattr(fresh, knob), knob
-    for knob in (*same, "seeds"):
-        assert getattr(floor, knob) == getattr(lift, knob), knob
+    _assert_same_knobs(lifted, fresh, same)
+    _assert_same_knobs(floor, lift, (*same, "seeds"))
     assert floor.envs == ["Walker2d-v5"] and floor.ppo == "sb3" and floor.select_every is None
     for c in lift.cells():
         assert lift.fit_config(c) == {**floor.fit_config(c), "offset": "lifted"}
     # The still-pose prior on Walker2d: the preset's cells at seeds 0-4, one knob added.
     wstill = load_grid(GRIDS / "walker2d_still.toml")
     assert wstill.seeds == [0, 1, 2, 3, 4] and wstill.fit == {"still_pose_level": 0.8}
-    for knob in same:
-        assert getattr(wstill, knob) == getattr(floor, knob), knob
+    _assert_same_knobs(wstill, floor, same)
     for c in wstill.cells():
         assert wstill.fit_config(c) == {**floor.fit_config(c), "still_pose_level": 0.8}
+
+
+def _assert_same_knobs(grid, like, knobs):
+    for knob in knobs:
+        assert getattr(grid, knob) == getattr(like, knob), knob
 
 
 def _grid_file(tmp_path, body: str):
