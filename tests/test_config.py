@@ -43,7 +43,8 @@ def test_round_trip():
      ({"n_pairs": 0}, "n_pairs"), ({"noise_margin": 0.99}, "noise_margin"),
      ({"noise_margin": 0.0}, "noise_margin"), ({"seed": -1}, "seed"),
      ({"noise_levels": 4.0}, "noise_levels"), ({"reward_patience": 0}, "reward_patience"),
-     ({"n_fits": 0}, "n_fits"), ({"n_fits": 2.0}, "n_fits")],
+     ({"n_fits": 0}, "n_fits"), ({"n_fits": 2.0}, "n_fits"), ({"fit_tries": 0}, "fit_tries"),
+     ({"fit_tries": 2, "n_fits": 2}, "fit_tries")],
 )  # fmt: skip
 def test_bad_values_name_the_knob(kw, name):
     with pytest.raises(ValueError, match=f"`{name}`"):

@@ -91,7 +91,9 @@ def test_other_seed_other_model(demos, fitted):
     assert not np.allclose(other.predict(FIXED), fitted.predict(FIXED))
 
 
-@pytest.mark.parametrize("preset", ["improved", "drex", "improved+still_pose", "improved+n_fits"])
+@pytest.mark.parametrize(
+    "preset", ["improved", "drex", "improved+still_pose", "improved+n_fits", "improved+fit_tries"]
+)
 def test_ground_truth_reward_is_never_used(demos, preset):
     """Fitting where every env reward, and every demo reward, is replaced by noise gives
     the same reward as fitting on the real rewards: the ONNX graphs are identical but for
@@ -101,7 +103,8 @@ def test_ground_truth_reward_is_never_used(demos, preset):
     import drex_test_envs  # noqa: F401  (registers DrexTestNoisyPendulum-v0)
 
     name, _, extra = preset.partition("+")
-    knobs = {"still_pose": {"still_pose_level": 0.5}, "n_fits": {"n_fits": 2}}.get(extra, {})
+    knobs = {"still_pose": {"still_pose_level": 0.5}, "n_fits": {"n_fits": 2},
+             "fit_tries": {"fit_tries": 2}}.get(extra, {})  # fmt: skip
     cfg = FitConfig.from_dict({**tiny_config().to_dict(), **_preset_fields(name), **knobs})
     clean = gym_drex.fit(demos, config=cfg)
     noise = np.random.default_rng(7).normal(size=demos.rews.shape) * 1000
@@ -142,6 +145,44 @@ def test_n_fits_exports_the_mean_of_the_fits_made_apart(demos, tmp_path):
     assert 0 <= both.card["metrics"]["pair_accuracy"] <= 1 and r["reward"]["val_loss"] is None
     assert both.card["fit_config"]["n_fits"] == 2 and both.card["seed"] == 2
     assert "fits" not in apart[0].report  # a single fit's report is as it was
+
+
+def test_fit_tries_keeps_the_try_that_pays_least_for_the_reset_pose(demos, tmp_path):
+    """``fit_tries``: try k is the single fit at seed + 1000 k; the exported reward is
+    the try with the lowest idle ratio, every ratio taken at the reset seed ``seed``."""
+    cfg = tiny_config(reward_hidden=(), seed=2)
+    tried = gym_drex.fit(demos, config=dataclasses.replace(cfg, fit_tries=3),
+                         out_dir=tmp_path / "m")  # fmt: skip
+    assert dataclasses.replace(cfg, fit_tries=3).try_seeds == [2, 1002, 2002]
+    rows = tried.report["tries"]["tried"]
+    assert [r["seed"] for r in rows] == [2, 1002, 2002]
+    env = gym.make("Pendulum-v1")
+    ratios = []
+    for row in rows:  # each try is the single fit made apart; its ratio at reset seed 2
+        apart = gym_drex.fit(demos, config=dataclasses.replace(cfg, seed=row["seed"]))
+        demo_obs, _ = demos.scored_steps()
+        want = pipeline.idle_scores(lambda o, a, f=apart: f.predict(o), env, demo_obs, seed=2)
+        assert row["idle_ratio"] == pytest.approx(want["ratio"], rel=1e-5)
+        assert row["pair_accuracy"] == apart.report["pair_accuracy"]["val"]
+        ratios.append((row["idle_ratio"], row["seed"], apart))
+    best = min(ratios, key=lambda t: t[0])
+    assert len({r for r, _, _ in ratios}) == 3  # the choice is not a tie here
+    assert tried.report["tries"]["kept_seed"] == best[1]
+    np.testing.assert_array_equal(tried.predict(FIXED), best[2].predict(FIXED))
+    assert tried.report["idle"]["ratio"] == pytest.approx(best[0])
+    assert tried.card["seed"] == 2 and tried.card["fit_config"]["fit_tries"] == 3
+    assert "tries" not in best[2].report  # a single fit's report is as it was
+
+
+def test_fit_tries_without_a_ratio_keeps_the_first_and_warns(demos, monkeypatch):
+    """Where no try has an idle ratio (no Box actions), the first try is kept."""
+    monkeypatch.setattr(pipeline, "_idle", lambda *a, **k: None)
+    cfg = tiny_config(reward_hidden=(), seed=2)
+    with pytest.warns(UserWarning, match="no try has an idle ratio"):
+        tried = gym_drex.fit(demos, config=dataclasses.replace(cfg, fit_tries=2))
+    first = gym_drex.fit(demos, config=cfg)
+    assert tried.report["tries"]["kept_seed"] == 2
+    np.testing.assert_array_equal(tried.predict(FIXED), first.predict(FIXED))
 
 
 def _graph(data: bytes) -> bytes:

@@ -153,6 +153,15 @@ class FitConfig:
         "times the time. An experiment: PPO did worse on 5-fit averages than on single "
         "fits, on both HalfCheetah and Hopper (benchmarks/RESULTS.md, \"Averaging fits\").",
     )
+    fit_tries: int = _f(
+        1,
+        "Fits tried, of which one is exported: try k is the whole single fit at seed + "
+        "1000 k (try 0 is `seed`'s), and the one whose reward pays least for holding the "
+        "env's reset pose, against the demos (report.json idle ratio, the lowest), is kept. "
+        "The ratio reads no true reward. Needs n_fits = 1; costs fit_tries times the fit. "
+        "An experiment (benchmarks/RESULTS.md, \"Trying fits\"): PPO stood on every "
+        "Hopper fit whose ratio was 0.87 or more.",
+    )
     reward_hidden: tuple[int, ...] = _f(
         (),
         "Hidden layer sizes of the reward net; empty (\"\"): linear in the standardised "
@@ -211,7 +220,7 @@ class FitConfig:
 
         int_fields = (
             "seed", "noise_levels", "rollouts_per_level", "eval_rollouts_per_level", "horizon",
-            "snippet_length", "n_pairs", "n_val_pairs", "ensemble_size", "n_fits",
+            "snippet_length", "n_pairs", "n_val_pairs", "ensemble_size", "n_fits", "fit_tries",
             "reward_batch_size", "reward_max_epochs", "reward_patience", "bc_batch_size",
             "bc_max_epochs", "bc_patience", "n_envs", "torch_threads",
         )  # fmt: skip
@@ -233,7 +242,8 @@ class FitConfig:
         check(0 < self.bc_val_fraction < 1, "bc_val_fraction", "in (0, 1)")
         for name in (
             "noise_levels", "rollouts_per_level", "horizon", "snippet_length", "n_pairs",
-            "n_val_pairs", "ensemble_size", "n_fits", "reward_batch_size", "reward_max_epochs",
+            "n_val_pairs", "ensemble_size", "n_fits", "fit_tries", "reward_batch_size",
+            "reward_max_epochs",
             "bc_batch_size", "bc_max_epochs", "torch_threads",
         ):  # fmt: skip
             check(getattr(self, name) >= 1, name, "a positive integer")
@@ -254,6 +264,9 @@ class FitConfig:
             f"None or in [noise_margin ({self.noise_margin}), 1], so that some rollouts rank "
             "above it",
         )  # fmt: skip
+        check(self.fit_tries == 1 or self.n_fits == 1, "fit_tries",
+              f"1 when n_fits > 1 (n_fits is {self.n_fits}): tries keep one fit, n_fits "
+              "averages several")  # fmt: skip
         check(all(h >= 1 for h in self.reward_hidden), "reward_hidden", "positive sizes")
         check(all(h >= 1 for h in self.bc_hidden), "bc_hidden", "positive sizes")
 
@@ -358,6 +371,17 @@ class FitConfig:
             [3, 1003, 2003]
         """
         return [self.seed + FIT_SEED_STRIDE * k for k in range(self.n_fits)]
+
+    @property
+    def try_seeds(self) -> list[int]:
+        """The seeds of the :attr:`fit_tries` fits tried: ``seed``, then steps of
+        :data:`FIT_SEED_STRIDE` (the seeds :attr:`fit_seeds` would average).
+
+        Example:
+            >>> FitConfig(seed=3, fit_tries=3).try_seeds
+            [3, 1003, 2003]
+        """
+        return [self.seed + FIT_SEED_STRIDE * k for k in range(self.fit_tries)]
 
     @property
     def levels(self) -> list[float]:

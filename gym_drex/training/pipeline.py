@@ -13,6 +13,7 @@ import contextlib
 import dataclasses
 import hashlib
 import json
+import math
 import os
 import re
 import time
@@ -230,7 +231,10 @@ def fit(
     model_id = model_id or default_model_id(env_id)
     bar = _Progress(progress)
     members = []
-    for k, seed in enumerate(config.fit_seeds):
+    tries = None
+    if config.fit_tries > 1:
+        members, tries = _try_fits(demos, env_id, env_kwargs, config, obs_space, act_space, bar)
+    for k, seed in enumerate(config.fit_seeds if tries is None else []):
         tag = "" if config.n_fits == 1 else f"fit {k + 1}/{config.n_fits} "
         cfg_k = dataclasses.replace(config, seed=seed, n_fits=1)
         members.append(_fit_member(demos, env_id, env_kwargs, cfg_k, obs_space, act_space,
@@ -301,6 +305,7 @@ def fit(
         "reward_offset": float(reward.offset),
         "offset": parts["offset"],
         **({"fits": parts["fits"]} if "fits" in parts else {}),
+        **({"tries": tries} if tries is not None else {}),
         "demo_returns": demo_returns,
         "config": config.to_dict(),
         "versions": library_versions("onnx", "onnxruntime"),
@@ -447,6 +452,44 @@ def _fit_member(
 
     return _Member(bc, rollouts, held_out, bank, train_pairs, val_pairs, learned, offset_info,
                    times)
+
+
+def _try_fits(
+    demos: Demonstrations, env_id: str, env_kwargs: dict[str, Any], config: FitConfig,
+    obs_space: gym.Space, act_space: gym.Space, bar: _Progress,
+) -> tuple[list[_Member], dict[str, Any]]:  # fmt: skip
+    """``fit_tries``: the single fit at each of :attr:`FitConfig.try_seeds`, and the one
+    whose reward pays least for holding the reset pose against the demos (the lowest
+    :func:`idle_scores` ratio, reset seed ``config.seed`` for every try, so the ratios
+    compare) kept. A try without a ratio (actions not a Box, or demos scoring <= 0)
+    is never kept over one with a ratio; with none, the first try is kept, with a
+    warning. Ties keep the earlier try. Only the kept fit is held in memory.
+
+    Returns the kept fit (a one-member list) and the report's ``tries`` entry.
+    """
+    kept: _Member | None = None
+    kept_key: tuple[bool, float] = (True, math.inf)
+    kept_seed = config.seed
+    rows = []
+    for k, seed in enumerate(config.try_seeds):
+        cfg_k = dataclasses.replace(config, seed=seed, fit_tries=1)
+        m = _fit_member(demos, env_id, env_kwargs, cfg_k, obs_space, act_space, bar,
+                        f"try {k + 1}/{config.fit_tries} ")  # fmt: skip
+        idle = _idle(m.learned.reward, env_id, env_kwargs, demos, config.use_action, config.seed)
+        ratio = None if idle is None else idle["ratio"]
+        rows.append({"seed": seed, "idle_ratio": ratio,
+                     "pair_accuracy": m.learned.val_accuracy,
+                     "offset": m.offset_info["value"] if "value" in m.offset_info else None})
+        key = (ratio is None, math.inf if ratio is None else ratio)
+        if kept is None or key < kept_key:
+            kept, kept_key, kept_seed = m, key, seed
+    if kept_key[0]:
+        warnings.warn(
+            f"`fit_tries` {config.fit_tries}: no try has an idle ratio (it needs Box "
+            f"actions and demos the reward scores above 0); keeping the first, seed "
+            f"{config.seed}", stacklevel=3,
+        )  # fmt: skip
+    return [kept], {"rule": "lowest idle ratio", "kept_seed": kept_seed, "tried": rows}
 
 
 def _stage_summary(m: _Member) -> dict[str, Any]:
