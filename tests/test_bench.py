@@ -120,6 +120,19 @@ def test_committed_grids_load():
     _assert_same_knobs(wstill, floor, same)
     for c in wstill.cells():
         assert wstill.fit_config(c) == {**floor.fit_config(c), "still_pose_level": 0.8}
+    # Trying three fits: the preset with selection on seeds no Hopper grid has used.
+    tries_path = GRIDS / "hopper_tries_select_sb3.toml"
+    tries = load_grid(tries_path)
+    assert tries.seeds == list(range(15, 25)) and tries.fit == {"fit_tries": 3}
+    _assert_same_knobs(tries, sel_fresh, same)
+    def fit_seeds(g):  # every single fit a grid makes, n_fits and fit_tries included
+        k = max(g.fit.get("n_fits", 1), g.fit.get("fit_tries", 1))
+        return {s + 1000 * i for s in g.seeds for i in range(k)}
+
+    others = [load_grid(p) for p in GRIDS.glob("hopper_*.toml") if p != tries_path]
+    assert not fit_seeds(tries) & set().union(*map(fit_seeds, others))
+    for c in tries.cells():
+        assert tries.fit_config(c) == {**sel_fresh.fit_config(c), "fit_tries": 3}
 
 
 def _assert_same_knobs(grid, like, knobs):
