@@ -334,6 +334,27 @@ def test_cli_misspelt_env_is_a_one_line_error(demos, tmp_path, capsys):
     assert err.startswith("gym-drex fit: error:") and "Pendulum" in err
 
 
+def test_cli_fit_prints_the_tries(demos, tmp_path, capsys):
+    """`gym-drex fit --fit-tries 2` names each try's seed and ratio, and the one kept."""
+    from gym_drex.cli import main
+
+    path = tmp_path / "demos.npz"
+    demos.save(path)
+    cfg = tiny_config()
+    args = ["fit", str(path), "-o", str(tmp_path / "o"), "--fit-tries", "2", "--seed", "3",
+            "--noise-levels", str(cfg.noise_levels), "--rollouts-per-level", "2",
+            "--eval-rollouts-per-level", "1", "--horizon", "40", "--snippet-length", "10",
+            "--n-pairs", "50", "--n-val-pairs", "10", "--reward-hidden", "",
+            "--bc-hidden", "8", "--bc-max-epochs", "2", "--reward-max-epochs", "1"]  # fmt: skip
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    report = json.loads((tmp_path / "o" / "report.json").read_text())
+    tried = report["tries"]["tried"]
+    assert [t["seed"] for t in tried] == [3, 1003]
+    assert (f"fits tried (idle ratio): seed 3: {tried[0]['idle_ratio']:.3f}, seed 1003: "
+            f"{tried[1]['idle_ratio']:.3f}; kept seed {report['tries']['kept_seed']}") in out
+
+
 def test_cli_fit_end_to_end(demos, tmp_path):
     """`gym-drex fit` as a user runs it, with a custom env module, in a subprocess."""
     path = tmp_path / "demos.npz"

@@ -222,5 +222,10 @@ def run(args: argparse.Namespace) -> int:
                 f"{ratio} {idle['demos']:.3f}; zero actions {idle['zero_action']:.3f} "
                 f"({idle['zero_action_steps']} steps)"
             )
+        tries = r.get("tries")
+        if tries is not None:
+            tried = ", ".join(
+                f"seed {t['seed']}: {fmt(t['idle_ratio'])}" for t in tries["tried"])
+            print(f"fits tried (idle ratio): {tried}; kept seed {tries['kept_seed']}")
         print(f"wrote {result.out_dir}")
     return 0
