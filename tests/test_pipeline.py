@@ -171,6 +171,10 @@ def test_fit_tries_keeps_the_try_that_pays_least_for_the_reset_pose(demos, tmp_p
     np.testing.assert_array_equal(tried.predict(FIXED), best[2].predict(FIXED))
     assert tried.report["idle"]["ratio"] == pytest.approx(best[0])
     assert tried.card["seed"] == 2 and tried.card["fit_config"]["fit_tries"] == 3
+    # the report's times are what all three tries cost, not the kept one's alone
+    spent = sum(r["time_s"] for r in rows)
+    times = tried.report["times_s"]
+    assert times["bc"] + times["rollouts"] + times["reward"] == pytest.approx(spent, abs=0.01)
     assert "tries" not in best[2].report  # a single fit's report is as it was
 
 

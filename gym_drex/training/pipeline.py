@@ -465,8 +465,10 @@ def _try_fits(
     is never kept over one with a ratio; with none, the first try is kept, with a
     warning. Ties keep the earlier try. Only the kept fit is held in memory.
 
-    Returns the kept fit (a one-member list) and the report's ``tries`` entry.
+    Returns the kept fit (a one-member list, its ``times`` the sums over every try,
+    so the report's times are what the fit cost) and the report's ``tries`` entry.
     """
+    times: dict[str, float] = {}
     kept: _Member | None = None
     kept_key: tuple[bool, float] = (True, math.inf)
     kept_seed = config.seed
@@ -475,10 +477,15 @@ def _try_fits(
         cfg_k = dataclasses.replace(config, seed=seed, fit_tries=1)
         m = _fit_member(demos, env_id, env_kwargs, cfg_k, obs_space, act_space, bar,
                         f"try {k + 1}/{config.fit_tries} ")  # fmt: skip
+        t = time.perf_counter()
         idle = _idle(m.learned.reward, env_id, env_kwargs, demos, config.use_action, config.seed)
+        m.times["reward"] += time.perf_counter() - t  # choosing is part of reward learning
+        for stage, v in m.times.items():
+            times[stage] = times.get(stage, 0.0) + v
         ratio = None if idle is None else idle["ratio"]
         rows.append({"seed": seed, "idle_ratio": ratio,
                      "pair_accuracy": m.learned.val_accuracy,
+                     "time_s": round(sum(m.times.values()), 3),
                      "offset": m.offset_info["value"] if "value" in m.offset_info else None})
         key = (ratio is None, math.inf if ratio is None else ratio)
         if kept is None or key < kept_key:
@@ -489,6 +496,7 @@ def _try_fits(
             f"actions and demos the reward scores above 0); keeping the first, seed "
             f"{config.seed}", stacklevel=3,
         )  # fmt: skip
+    kept.times = times
     return [kept], {"rule": "lowest idle ratio", "kept_seed": kept_seed, "tried": rows}
 
 
