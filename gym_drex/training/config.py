@@ -159,7 +159,7 @@ class FitConfig:
         "1000 k (try 0 is `seed`'s), and the one whose reward pays least for holding the "
         "env's reset pose, against the demos (report.json idle ratio, the lowest), is kept. "
         "The ratio reads no true reward. Needs n_fits = 1; costs fit_tries times the fit. "
-        "An experiment (benchmarks/RESULTS.md, \"Trying fits\"): PPO stood on every "
+        "An experiment (benchmarks/RESULTS.md, \"Hopper: trying fits\"): PPO stood on every "
         "Hopper fit whose ratio was 0.87 or more.",
     )
     reward_hidden: tuple[int, ...] = _f(
@@ -243,8 +243,7 @@ class FitConfig:
         for name in (
             "noise_levels", "rollouts_per_level", "horizon", "snippet_length", "n_pairs",
             "n_val_pairs", "ensemble_size", "n_fits", "fit_tries", "reward_batch_size",
-            "reward_max_epochs",
-            "bc_batch_size", "bc_max_epochs", "torch_threads",
+            "reward_max_epochs", "bc_batch_size", "bc_max_epochs", "torch_threads",
         ):  # fmt: skip
             check(getattr(self, name) >= 1, name, "a positive integer")
         check(self.noise_levels >= 2, "noise_levels", "at least 2")

@@ -230,15 +230,15 @@ def fit(
         )
     model_id = model_id or default_model_id(env_id)
     bar = _Progress(progress)
-    members = []
-    tries = None
-    if config.fit_tries > 1:
+    members, tries = [], None
+    if config.fit_tries > 1:  # one fit kept of several (n_fits is 1)
         members, tries = _try_fits(demos, env_id, env_kwargs, config, obs_space, act_space, bar)
-    for k, seed in enumerate(config.fit_seeds if tries is None else []):
-        tag = "" if config.n_fits == 1 else f"fit {k + 1}/{config.n_fits} "
-        cfg_k = dataclasses.replace(config, seed=seed, n_fits=1)
-        members.append(_fit_member(demos, env_id, env_kwargs, cfg_k, obs_space, act_space,
-                                   bar, tag))  # fmt: skip
+    else:
+        for k, seed in enumerate(config.fit_seeds):
+            tag = "" if config.n_fits == 1 else f"fit {k + 1}/{config.n_fits} "
+            cfg_k = dataclasses.replace(config, seed=seed, n_fits=1)
+            members.append(_fit_member(demos, env_id, env_kwargs, cfg_k, obs_space, act_space,
+                                       bar, tag))  # fmt: skip
     with _seeded(config.seed, config.torch_threads):
         m0 = members[0]
         times = {k: sum(m.times[k] for m in members) for k in m0.times}
