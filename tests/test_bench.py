@@ -13,6 +13,7 @@ import pytest
 from gym_drex.cli import main
 from gym_drex.training.bench import Cell, Grid, done_cells, load_grid, read_results, run_grid
 from gym_drex.training.bench_report import PAPER_TABLE2, write_report
+from gym_drex.training.config import FIT_SEED_STRIDE
 
 pytest.importorskip("torch")
 
@@ -121,15 +122,16 @@ def test_committed_grids_load():
     for c in wstill.cells():
         assert wstill.fit_config(c) == {**floor.fit_config(c), "still_pose_level": 0.8}
     # Trying three fits: the preset with selection on seeds no Hopper grid has used.
-    tries_path = GRIDS / "hopper_tries_select_sb3.toml"
-    tries = load_grid(tries_path)
+    tries = load_grid(GRIDS / "hopper_tries_select_sb3.toml")
     assert tries.seeds == list(range(15, 25)) and tries.fit == {"fit_tries": 3}
     _assert_same_knobs(tries, sel_fresh, same)
     def fit_seeds(g):  # every single fit a grid makes, n_fits and fit_tries included
         k = max(g.fit.get("n_fits", 1), g.fit.get("fit_tries", 1))
-        return {s + 1000 * i for s in g.seeds for i in range(k)}
+        return {s + FIT_SEED_STRIDE * i for s in g.seeds for i in range(k)}
 
-    others = [load_grid(p) for p in GRIDS.glob("hopper_*.toml") if p != tries_path]
+    others = [g for g in map(load_grid, GRIDS.glob("*.toml"))
+              if "Hopper-v5" in g.envs and g.name != tries.name]  # fmt: skip
+    assert len(others) >= 10
     assert not fit_seeds(tries) & set().union(*map(fit_seeds, others))
     for c in tries.cells():
         assert tries.fit_config(c) == {**sel_fresh.fit_config(c), "fit_tries": 3}
@@ -227,6 +229,7 @@ def _check_line(line: dict, cell: Cell, timesteps: int):
         fit = line["fit"]
         assert set(fit["pair_accuracy"]) == {"train", "val"}
         assert fit["times_s"]["total"] > 0 and len(fit["demo_returns"]) >= 1
+        assert fit["idle"]["zero_action_steps"] >= 1 and "tries" not in fit  # no fit_tries
         assert len(ev["learned_returns"]) == 2
         assert (REPO_ROOT / fit["model_dir"]).is_dir() or os.path.isdir(fit["model_dir"])
 

@@ -117,6 +117,10 @@ def test_ground_truth_reward_is_never_used(demos, preset):
     # check reads none.
     assert noisy.report["held_out"]["per_level"] != clean.report["held_out"]["per_level"]
     assert noisy.report["idle"] == clean.report["idle"]
+    if "tries" in clean.report:  # every try scored alike: the choice reads no env reward
+        seen = [[(t["seed"], t["idle_ratio"]) for t in f.report["tries"]["tried"]]
+                for f in (clean, noisy)]  # fmt: skip
+        assert seen[0] == seen[1] and len(seen[0]) == 2
 
 
 def test_n_fits_exports_the_mean_of_the_fits_made_apart(demos, tmp_path):
@@ -178,15 +182,50 @@ def test_fit_tries_keeps_the_try_that_pays_least_for_the_reset_pose(demos, tmp_p
     assert "tries" not in best[2].report  # a single fit's report is as it was
 
 
+@pytest.mark.parametrize(
+    "ratios, kept",
+    [((None, 0.9, 0.95), 1002),  # a try without a ratio never beats one with a ratio
+     ((float("nan"), 0.9, 0.5), 2002),  # a NaN ratio counts as none
+     ((0.7, 0.7, 0.7), 2),  # ties keep the earlier try
+     ((0.9, -0.2, 0.1), 1002)],  # the lowest, negative included
+)  # fmt: skip
+def test_fit_tries_ranks_the_ratios(demos, monkeypatch, ratios, kept):
+    seq = iter(ratios)
+    monkeypatch.setattr(pipeline, "_idle", lambda *a, **k: {"ratio": next(seq)})
+    cfg = tiny_config(reward_hidden=(), seed=2, bc_max_epochs=1)
+    tried = pipeline._try_fits(demos, "Pendulum-v1", {}, dataclasses.replace(cfg, fit_tries=3),
+                               *_spaces(), pipeline._Progress(False))[1]  # fmt: skip
+    assert tried["kept_seed"] == kept
+    assert [t["idle_ratio"] for t in tried["tried"]] == [
+        None if r is None or r != r else r for r in ratios]
+
+
+def _spaces():
+    env = gym.make("Pendulum-v1")
+    return env.observation_space, env.action_space
+
+
 def test_fit_tries_without_a_ratio_keeps_the_first_and_warns(demos, monkeypatch):
-    """Where no try has an idle ratio (no Box actions), the first try is kept."""
-    monkeypatch.setattr(pipeline, "_idle", lambda *a, **k: None)
+    """Where no try has an idle ratio (the demos score <= 0), the first try is kept."""
+    monkeypatch.setattr(pipeline, "_idle", lambda *a, **k: {"ratio": None})
     cfg = tiny_config(reward_hidden=(), seed=2)
     with pytest.warns(UserWarning, match="no try has an idle ratio"):
         tried = gym_drex.fit(demos, config=dataclasses.replace(cfg, fit_tries=2))
     first = gym_drex.fit(demos, config=cfg)
     assert tried.report["tries"]["kept_seed"] == 2
     np.testing.assert_array_equal(tried.predict(FIXED), first.predict(FIXED))
+
+
+def test_fit_tries_needs_box_actions(tmp_path):
+    """Discrete actions have no idle ratio: fit_tries fails before any fit runs."""
+    from gym_drex.demos import Demonstrations
+
+    rng = np.random.default_rng(0)
+    demos = Demonstrations(obs=rng.normal(size=(22, 4)).astype(np.float32),
+                           acts=rng.integers(0, 2, size=20), lengths=np.array([10, 10]),
+                           env_id="CartPole-v1")  # fmt: skip
+    with pytest.raises(ValueError, match="`fit_tries` 2 .*Discrete actions"):
+        gym_drex.fit(demos, config=tiny_config(fit_tries=2))
 
 
 def _graph(data: bytes) -> bytes:

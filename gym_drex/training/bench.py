@@ -467,7 +467,8 @@ def run_cell(cell: Cell, grid: Grid, workdir: str) -> dict[str, Any]:
         fit_info = {"model_dir": str(out), "times_s": r["times_s"],
                     "pair_accuracy": r["pair_accuracy"], "pearson": r["held_out"]["pearson"],
                     "spearman": r["held_out"]["spearman"], "demo_returns": r["demo_returns"],
-                    "config": r["config"]}  # fmt: skip
+                    "idle": r["idle"], "config": r["config"],
+                    **({"tries": r["tries"]} if "tries" in r else {})}  # fmt: skip
         target = Target(cell.env_id, str(out), cell.env_id, {})
     record = train_policy(target, timesteps=grid.timesteps, seed=cell.seed,
                           eval_episodes=grid.eval_episodes, ppo=grid.ppo,

@@ -160,7 +160,7 @@ class FitConfig:
         "env's reset pose, against the demos (report.json idle ratio, the lowest), is kept. "
         "The ratio reads no true reward. Needs n_fits = 1; costs fit_tries times the fit. "
         "An experiment (benchmarks/RESULTS.md, \"Hopper: trying fits\"): PPO stood on every "
-        "Hopper fit whose ratio was 0.87 or more.",
+        "Hopper fit whose ratio was 0.867 or more.",
     )
     reward_hidden: tuple[int, ...] = _f(
         (),

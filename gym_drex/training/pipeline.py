@@ -192,6 +192,7 @@ def fit(
     Raises:
         FileExistsError: if ``out_dir`` exists and ``force`` is false (checked first).
         gym_drex.demos.DemonstrationsError: if the demos do not fit the env.
+        ValueError: if ``config.fit_tries`` > 1 and the env's actions are not a Box.
     """
     config = config or FitConfig.improved()
     if out_dir is not None and Path(out_dir).exists() and not force:
@@ -211,6 +212,12 @@ def fit(
         demos.validate(probe, min_length=1, source=source)
     finally:
         probe.close()
+    if config.fit_tries > 1 and not isinstance(act_space, gym.spaces.Box):
+        raise ValueError(
+            f"`fit_tries` {config.fit_tries} ranks the tries by their idle ratio (report.json "
+            f"`idle`), measured only with a Box action space; {env_id} has "
+            f"{type(act_space).__name__} actions, so use fit_tries=1"
+        )
     # The absorbing offset needs rollouts that pass a termination: the card records
     # the rule that ran.
     offset = offset_for_env(config.offset, watches_termination(env_id, config.fixed_horizon))
@@ -461,9 +468,10 @@ def _try_fits(
     """``fit_tries``: the single fit at each of :attr:`FitConfig.try_seeds`, and the one
     whose reward pays least for holding the reset pose against the demos (the lowest
     :func:`idle_scores` ratio, reset seed ``config.seed`` for every try, so the ratios
-    compare) kept. A try without a ratio (actions not a Box, or demos scoring <= 0)
-    is never kept over one with a ratio; with none, the first try is kept, with a
-    warning. Ties keep the earlier try. Only the kept fit is held in memory.
+    compare) kept. A try without a ratio (demos scoring <= 0, or a reward that is NaN
+    at the reset pose) is never kept over one with a ratio; with none, the first try
+    is kept, with a warning. Ties keep the earlier try. Besides the try being fitted,
+    only the best so far is held in memory.
 
     Returns the kept fit (a one-member list, its ``times`` the sums over every try,
     so the report's times are what the fit cost) and the report's ``tries`` entry.
@@ -478,11 +486,15 @@ def _try_fits(
         m = _fit_member(demos, env_id, env_kwargs, cfg_k, obs_space, act_space, bar,
                         f"try {k + 1}/{config.fit_tries} ")  # fmt: skip
         t = time.perf_counter()
-        idle = _idle(m.learned.reward, env_id, env_kwargs, demos, config.use_action, config.seed)
+        with _seeded(config.seed, config.torch_threads):  # as the report's idle entry
+            idle = _idle(m.learned.reward, env_id, env_kwargs, demos, config.use_action,
+                         config.seed)  # fmt: skip
         m.times["reward"] += time.perf_counter() - t  # choosing is part of reward learning
         for stage, v in m.times.items():
             times[stage] = times.get(stage, 0.0) + v
         ratio = None if idle is None else idle["ratio"]
+        if ratio is not None and not math.isfinite(ratio):  # a NaN reward: no ratio
+            ratio = None
         rows.append({"seed": seed, "idle_ratio": ratio,
                      "pair_accuracy": m.learned.val_accuracy,
                      "time_s": round(sum(m.times.values()), 3),
@@ -490,6 +502,7 @@ def _try_fits(
         key = (ratio is None, math.inf if ratio is None else ratio)
         if kept is None or key < kept_key:
             kept, kept_key, kept_seed = m, key, seed
+        del m  # the tries not kept are not held while the next one fits
     if kept_key[0]:
         warnings.warn(
             f"`fit_tries` {config.fit_tries}: no try has an idle ratio (it needs Box "
