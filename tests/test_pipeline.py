@@ -394,8 +394,8 @@ def test_cli_fit_prints_the_tries(demos, tmp_path, capsys):
     report = json.loads((tmp_path / "o" / "report.json").read_text())
     tried = report["tries"]["tried"]
     assert [t["seed"] for t in tried] == [3, 1003]
-    assert (f"fits tried (idle ratio): seed 3: {tried[0]['idle_ratio']:.3f}, seed 1003: "
-            f"{tried[1]['idle_ratio']:.3f}; kept seed {report['tries']['kept_seed']}") in out
+    assert (f"fits tried (idle ratio): seed 3: {tried[0]['idle_ratio']:.2f}x, seed 1003: "
+            f"{tried[1]['idle_ratio']:.2f}x; kept seed {report['tries']['kept_seed']}") in out
 
 
 def test_cli_fit_end_to_end(demos, tmp_path):

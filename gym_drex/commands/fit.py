@@ -224,8 +224,10 @@ def run(args: argparse.Namespace) -> int:
             )
         tries = r.get("tries")
         if tries is not None:
-            tried = ", ".join(
-                f"seed {t['seed']}: {fmt(t['idle_ratio'])}" for t in tries["tried"])
+            tried = ", ".join(  # two decimals, as the "doing nothing" ratio above
+                f"seed {t['seed']}: " + ("n/a" if t["idle_ratio"] is None
+                                         else f"{t['idle_ratio']:.2f}x")
+                for t in tries["tried"])  # fmt: skip
             print(f"fits tried (idle ratio): {tried}; kept seed {tries['kept_seed']}")
         print(f"wrote {result.out_dir}")
     return 0
