@@ -130,11 +130,17 @@ def test_committed_grids_load():
         return {s + FIT_SEED_STRIDE * i for s in g.seeds for i in range(k)}
 
     others = [g for g in map(load_grid, GRIDS.glob("*.toml"))
-              if "Hopper-v5" in g.envs and g.name != tries.name]  # fmt: skip
+              if "Hopper-v5" in g.envs and not g.name.startswith(tries.name)]  # fmt: skip
     assert len(others) >= 10
     assert not fit_seeds(tries) & set().union(*map(fit_seeds, others))
     for c in tries.cells():
         assert tries.fit_config(c) == {**sel_fresh.fit_config(c), "fit_tries": 3}
+    # ... and the same fits, PPO seeded 200 later.
+    again = load_grid(GRIDS / "hopper_tries_select_sb3_ppo200.toml")
+    _assert_same_knobs(again, tries, (*same, "seeds", "fit"))
+    assert again.ppo_seed_offset == 200 and tries.ppo_seed_offset == 0
+    for c in again.cells():
+        assert again.fit_config(c) == tries.fit_config(c) and again.ppo_seed(c) == c.seed + 200
 
 
 def _assert_same_knobs(grid, like, knobs):
@@ -784,3 +790,24 @@ def test_a_grid_keeps_the_best_policy_by_its_training_reward(tmp_path):
         load_grid(_grid_file(tmp_path, "select_episodes = 3\n" + body))
     with pytest.raises(ValueError, match="`select_every` in g.toml should be a positive"):
         load_grid(_grid_file(tmp_path, "select_every = 0\n" + body))
+
+
+def test_a_grid_trains_ppo_with_seeds_offset_from_the_fits(tmp_path):
+    """``ppo_seed_offset``: the same fits (fit seed = cell seed), PPO and its evaluation
+    seeded at seed + offset; the fingerprint changes only when it is set, and the line
+    records the PPO seed."""
+    body = ('name = "p"\nenvs = ["Pendulum-v1"]\nvariants = ["oracle"]\nppo = "sb3"\n'
+            "seeds = [3]\ntimesteps = 64\neval_episodes = 1\n"
+            "[ppo_kwargs]\nn_steps = 32\nbatch_size = 32\n")  # fmt: skip
+    plain = load_grid(_grid_file(tmp_path, body))
+    grid = load_grid(_grid_file(tmp_path, "ppo_seed_offset = 100\n" + body))
+    cell = grid.cells()[0]
+    assert (plain.ppo_seed(cell), grid.ppo_seed(cell)) == (3, 103)
+    assert grid.fingerprint(cell) != plain.fingerprint(cell)
+    assert load_grid(_grid_file(tmp_path, body)).fingerprint(cell) == plain.fingerprint(cell)
+    (line,) = run_grid(grid, tmp_path / "r.jsonl", workers=1, workdir=tmp_path / "runs")
+    assert (line["seed"], line["ppo_seed"], line["train"]["seed"]) == (3, 103, 103)
+    (again,) = run_grid(plain, tmp_path / "q.jsonl", workers=1, workdir=tmp_path / "runs")
+    assert "ppo_seed" not in again and again["train"]["seed"] == 3
+    with pytest.raises(ValueError, match="`ppo_seed_offset` in g.toml should be a positive"):
+        load_grid(_grid_file(tmp_path, "ppo_seed_offset = 0\n" + body))

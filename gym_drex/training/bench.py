@@ -118,6 +118,7 @@ class Grid:
     ppo_kwargs: dict[str, Any] = field(default_factory=dict)
     select_every: int | None = None
     select_episodes: int = 5
+    ppo_seed_offset: int = 0
 
     def cells(self) -> list[Cell]:
         """Cells in run order: seed-major, so a stopped grid has every variant's
@@ -168,7 +169,7 @@ class Grid:
         """A short hash of what a cell's result depends on besides its key and budget:
         the ``[fit]`` table, the evaluation episodes, the PPO settings (when not the
         zoo's), the ``[ppo_kwargs]`` table (when not empty), the policy selection (when
-        on) and the demos file's contents.
+        on), the PPO seed offset (when not 0) and the demos file's contents.
 
         Example:
             >>> g = Grid(name="t", envs=["Pendulum-v1"], variants=["oracle"], noise=[],
@@ -185,12 +186,27 @@ class Grid:
             parts["ppo_kwargs"] = self.ppo_kwargs
         if self.select_every is not None:  # the same: lines without selection keep theirs
             parts["select"] = {"every": self.select_every, "episodes": self.select_episodes}
+        if self.ppo_seed_offset:  # the same: lines with PPO seed = fit seed keep theirs
+            parts["ppo_seed_offset"] = self.ppo_seed_offset
         if cell.variant != "oracle":
             from gym_drex.store import sha256_file
 
             parts["demos_sha256"] = sha256_file(self.demos_path(cell.env_id))
         blob = json.dumps(parts, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
+
+    def ppo_seed(self, cell: Cell) -> int:
+        """The seed of a cell's PPO run and evaluation: the cell's seed, plus
+        ``ppo_seed_offset`` (0 unless the grid sets it), so that a grid can train PPO
+        again, with other seeds, on the same fits as another grid.
+
+        Example:
+            >>> g = Grid(name="t", envs=["E-v0"], variants=["improved"], noise=["ou"],
+            ...          seeds=[15], timesteps=1, demos={}, ppo_seed_offset=100)
+            >>> g.ppo_seed(g.cells()[0])
+            115
+        """
+        return cell.seed + self.ppo_seed_offset
 
     def fit_config(self, cell: Cell) -> dict[str, Any] | None:
         """The resolved :class:`FitConfig` of a cell as a dict (None for the oracle):
@@ -237,9 +253,10 @@ def load_grid(path: str | os.PathLike) -> Grid:
     RL Zoo's settings for the env; ``"sb3"``: SB3's defaults plus VecNormalize), a
     ``[demos]`` table (env id -> demos file, relative to the grid file), a ``[fit]``
     table of FitConfig knobs applied to every fitted cell, a ``[ppo_kwargs]`` table of
-    PPO overrides, and ``select_every`` / ``select_episodes`` (off / 5: keep the policy
+    PPO overrides, ``select_every`` / ``select_episodes`` (off / 5: keep the policy
     that scores best on the training reward too, see
-    :func:`~gym_drex.training.rl.train_policy`).
+    :func:`~gym_drex.training.rl.train_policy`), and ``ppo_seed_offset`` (0: PPO's seed
+    is the cell's seed; N: seed + N, the same fits trained with other PPO seeds).
 
     Example:
         >>> import tempfile, pathlib
@@ -263,7 +280,7 @@ def load_grid(path: str | os.PathLike) -> Grid:
         raise ValueError(f"{path.name} is not valid TOML: {e}") from e
     known = {"name", "envs", "variants", "noise", "seeds", "timesteps", "demos",
              "eval_episodes", "fit", "ppo", "ppo_kwargs", "select_every",
-             "select_episodes"}  # fmt: skip
+             "select_episodes", "ppo_seed_offset"}  # fmt: skip
     unknown = sorted(set(data) - known)
     if unknown:
         raise ValueError(f"unknown key(s) {unknown} in {path.name}; known: {sorted(known)}")
@@ -320,6 +337,7 @@ def load_grid(path: str | os.PathLike) -> Grid:
         ppo_kwargs=dict(data.get("ppo_kwargs", {})),
         select_every=positive_int("select_every") if "select_every" in data else None,
         select_episodes=positive_int("select_episodes", 5),
+        ppo_seed_offset=positive_int("ppo_seed_offset") if "ppo_seed_offset" in data else 0,
     )
     if grid.ppo_kwargs:
         from gym_drex.training.rl import check_ppo_overrides
@@ -470,7 +488,7 @@ def run_cell(cell: Cell, grid: Grid, workdir: str) -> dict[str, Any]:
                     "idle": r["idle"], "config": r["config"],
                     **({"tries": r["tries"]} if "tries" in r else {})}  # fmt: skip
         target = Target(cell.env_id, str(out), cell.env_id, {})
-    record = train_policy(target, timesteps=grid.timesteps, seed=cell.seed,
+    record = train_policy(target, timesteps=grid.timesteps, seed=grid.ppo_seed(cell),
                           eval_episodes=grid.eval_episodes, ppo=grid.ppo,
                           ppo_kwargs=grid.ppo_kwargs, select_every=grid.select_every,
                           select_episodes=grid.select_episodes)  # fmt: skip
@@ -481,6 +499,7 @@ def run_cell(cell: Cell, grid: Grid, workdir: str) -> dict[str, Any]:
         "variant": cell.variant,
         "noise": cell.noise,
         "seed": cell.seed,
+        **({"ppo_seed": grid.ppo_seed(cell)} if grid.ppo_seed_offset else {}),
         "timesteps": grid.timesteps,
         "ppo": grid.ppo,
         **({"ppo_kwargs": grid.ppo_kwargs} if grid.ppo_kwargs else {}),
