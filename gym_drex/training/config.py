@@ -369,7 +369,7 @@ class FitConfig:
             >>> FitConfig(seed=3, n_fits=3).fit_seeds
             [3, 1003, 2003]
         """
-        return [self.seed + FIT_SEED_STRIDE * k for k in range(self.n_fits)]
+        return self._strided_seeds(self.n_fits)
 
     @property
     def try_seeds(self) -> list[int]:
@@ -380,7 +380,10 @@ class FitConfig:
             >>> FitConfig(seed=3, fit_tries=3).try_seeds
             [3, 1003, 2003]
         """
-        return [self.seed + FIT_SEED_STRIDE * k for k in range(self.fit_tries)]
+        return self._strided_seeds(self.fit_tries)
+
+    def _strided_seeds(self, n: int) -> list[int]:
+        return [self.seed + FIT_SEED_STRIDE * k for k in range(n)]
 
     @property
     def levels(self) -> list[float]:
