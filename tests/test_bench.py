@@ -141,6 +141,13 @@ def test_committed_grids_load():
     assert again.ppo_seed_offset == 200 and tries.ppo_seed_offset == 0
     for c in again.cells():
         assert again.fit_config(c) == tries.fit_config(c) and again.ppo_seed(c) == c.seed + 200
+    # ... and two PPO runs a cell, on fresh fit seeds.
+    runs2 = load_grid(GRIDS / "hopper_tries_ppotries_sb3.toml")
+    _assert_same_knobs(runs2, tries, (*same, "fit", "ppo_seed_offset"))
+    assert runs2.seeds == list(range(25, 35)) and runs2.ppo_tries == 2 and tries.ppo_tries == 1
+    before = [g for g in others if g.name != runs2.name] + [tries]
+    assert len(before) == len(others) and not fit_seeds(runs2) & set().union(
+        *map(fit_seeds, before))  # fmt: skip
 
 
 def _assert_same_knobs(grid, like, knobs):
@@ -811,3 +818,26 @@ def test_a_grid_trains_ppo_with_seeds_offset_from_the_fits(tmp_path):
     assert "ppo_seed" not in again and again["train"]["seed"] == 3
     with pytest.raises(ValueError, match="`ppo_seed_offset` in g.toml should be a positive"):
         load_grid(_grid_file(tmp_path, "ppo_seed_offset = 0\n" + body))
+
+
+def test_a_grid_cell_can_try_several_ppo_runs(tmp_path):
+    """``ppo_tries``: K PPO runs a cell, the best-scoring kept (see train_policy); in the
+    fingerprint only when more than 1; needs ``select_every``."""
+    body = ('name = "p"\nenvs = ["Pendulum-v1"]\nvariants = ["oracle"]\nppo = "sb3"\n'
+            "seeds = [3]\ntimesteps = 64\neval_episodes = 1\nselect_every = 32\n"
+            "select_episodes = 1\n[ppo_kwargs]\nn_steps = 32\nbatch_size = 32\n")  # fmt: skip
+    plain = load_grid(_grid_file(tmp_path, body))
+    grid = load_grid(_grid_file(tmp_path, "ppo_tries = 2\n" + body))
+    cell = grid.cells()[0]
+    assert (plain.ppo_tries, grid.ppo_tries) == (1, 2)
+    assert grid.fingerprint(cell) != plain.fingerprint(cell)
+    assert load_grid(_grid_file(tmp_path, "ppo_tries = 1\n" + body)).fingerprint(
+        cell) == plain.fingerprint(cell)  # fmt: skip
+    (line,) = run_grid(grid, tmp_path / "r.jsonl", workers=1, workdir=tmp_path / "runs")
+    tries = line["train"]["ppo_tries"]
+    assert [t["seed"] for t in tries["tried"]] == [3, 1003] and line["train"]["seed"] == 3
+    with pytest.raises(ValueError, match="`ppo_tries` in g.toml needs `select_every`"):
+        load_grid(_grid_file(tmp_path, "ppo_tries = 2\n" + body.replace(
+            "select_every = 32\nselect_episodes = 1\n", "")))  # fmt: skip
+    with pytest.raises(ValueError, match="`ppo_tries` in g.toml should be a positive"):
+        load_grid(_grid_file(tmp_path, "ppo_tries = 0\n" + body))

@@ -218,3 +218,69 @@ def test_train_verb_select(tmp_path, capsys):
     rec = json.loads(out.read_text())
     assert [h["step"] for h in rec["selection"]["history"]] == [32, 64]
     assert "kept the policy of step" in capsys.readouterr().out
+
+
+def test_ppo_tries_keep_the_run_whose_kept_policy_scores_best(pendulum_model, tmp_path):
+    import drex_test_envs  # noqa: F401  (DrexTestNoisyPendulum-v0: Pendulum, noise reward)
+
+    kw = dict(timesteps=256, eval_episodes=2, ppo="sb3", seed=3, select_every=128,
+              select_episodes=2, ppo_kwargs={"n_steps": 128, "batch_size": 64})  # fmt: skip
+    target = resolve_target(str(pendulum_model))
+    rec = train_policy(target, ppo_tries=3, save_policy=tmp_path / "p.zip", **kw)
+    tries = rec["ppo_tries"]
+    assert [t["seed"] for t in tries["tried"]] == [3, 1003, 2003]
+    scores = [t["score"] for t in tries["tried"]]
+    kept = scores.index(max(scores))  # the first of equal best scores
+    assert tries["kept_seed"] == 3 + 1000 * kept
+    assert rec["seed"] == 3 and rec["selection"]["best_mean"] == scores[kept]
+    assert (tmp_path / "p.zip").is_file() and len(list(tmp_path.iterdir())) == 1
+    # The first try is the single run; every try is scored on the same episodes.
+    single = train_policy(target, **kw)
+    assert tries["tried"][0]["score"] == single["selection"]["best_mean"]
+    assert tries["tried"][0]["true_mean_selected"] == single["eval_selected"]["true_mean"]
+    assert tries["tried"][kept]["true_mean"] == rec["eval"]["true_mean"]
+    assert rec["times_s"]["train"] == pytest.approx(sum(t["train_s"] for t in tries["tried"]),
+                                                    abs=0.05)  # fmt: skip
+    # The same runs where the env's own reward is noise: the same run is kept, as
+    # the choice reads only the learned reward.
+    noisy = train_policy(resolve_target(str(pendulum_model), env="DrexTestNoisyPendulum-v0"),
+                         ppo_tries=3, **kw)  # fmt: skip
+    assert noisy["ppo_tries"]["kept_seed"] == tries["kept_seed"]
+    assert [t["score"] for t in noisy["ppo_tries"]["tried"]] == scores
+    assert [t["true_mean"] for t in noisy["ppo_tries"]["tried"]] != [
+        t["true_mean"] for t in tries["tried"]]  # fmt: skip
+
+
+def test_ppo_tries_in_worker_processes_match_one_after_another(pendulum_model):
+    kw = dict(timesteps=128, eval_episodes=1, ppo="sb3", seed=0, select_every=64,
+              select_episodes=1, ppo_kwargs={"n_steps": 64, "batch_size": 64},
+              ppo_tries=2)  # fmt: skip
+    target = resolve_target(str(pendulum_model))
+    a, b = train_policy(target, **kw), train_policy(target, workers=2, **kw)
+    drop = ("train_s",)
+    assert [{k: v for k, v in t.items() if k not in drop} for t in a["ppo_tries"]["tried"]] == [
+        {k: v for k, v in t.items() if k not in drop} for t in b["ppo_tries"]["tried"]]  # fmt: skip
+    assert a["eval_selected"] == b["eval_selected"]
+
+
+def test_ppo_tries_arguments_are_checked():
+    t = resolve_target("Pendulum-v1")
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="`ppo_tries` should be a positive integer"):
+            train_policy(t, timesteps=64, select_every=32, ppo_tries=bad)
+    with pytest.raises(ValueError, match="`ppo_tries` = 2 needs `select_every`"):
+        train_policy(t, timesteps=64, ppo_tries=2)
+    with pytest.raises(ValueError, match="`workers` should be a positive integer"):
+        train_policy(t, timesteps=64, select_every=32, ppo_tries=2, workers=0)
+
+
+def test_train_verb_ppo_tries(tmp_path, capsys):
+    out = tmp_path / "rec.json"
+    assert main(["train", "Pendulum-v1", "--timesteps", "64", "--eval-episodes", "1",
+                 "--ppo", "sb3", "--ppo-kwargs", '{"n_steps": 32, "batch_size": 32}',
+                 "--select-every", "32", "--select-episodes", "1", "--ppo-tries", "2",
+                 "-o", str(out)]) == 0  # fmt: skip
+    rec = json.loads(out.read_text())
+    assert [t["seed"] for t in rec["ppo_tries"]["tried"]] == [0, 1000]
+    text = capsys.readouterr().out
+    assert "PPO runs tried" in text and f"kept seed {rec['ppo_tries']['kept_seed']}" in text

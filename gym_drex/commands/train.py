@@ -50,6 +50,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument("--select-episodes", type=int, default=5, metavar="K",
                    help="deterministic episodes per --select-every check")  # fmt: skip
+    p.add_argument(
+        "--ppo-tries", type=int, default=1, metavar="K",
+        help="train K PPO runs (seeds seed, seed+1000, ...) and keep the one whose kept policy "
+        "scores best on the training reward; needs --select-every",
+    )  # fmt: skip
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="with --ppo-tries, run N of them at once (one process each)")  # fmt: skip
     p.add_argument("--progress", action="store_true", help="show SB3's progress bar")
     p.set_defaults(func=run)
 
@@ -75,7 +82,9 @@ def run(args: argparse.Namespace) -> int:
                        ppo=args.ppo,
                        ppo_kwargs=parse_json_object(args.ppo_kwargs, "--ppo-kwargs"),
                        select_every=args.select_every,
-                       select_episodes=args.select_episodes)  # fmt: skip
+                       select_episodes=args.select_episodes,
+                       ppo_tries=args.ppo_tries, workers=args.workers,
+                       env_modules=args.env_module)  # fmt: skip
     ev = rec["eval"]
     learned = ev["learned_returns"]
     print(
@@ -83,12 +92,22 @@ def run(args: argparse.Namespace) -> int:
         f"{rec['times_s']['train']:.0f} s, settings: {rec['ppo']['source']})\n"
         f"true return over {ev['episodes']} episodes: {ev['true_mean']:.1f} +- {ev['true_std']:.1f}"
         + (f"; learned return {sum(learned) / len(learned):.1f}" if learned else "")
+        + (_tries_line(rec) if "ppo_tries" in rec else "")
         + (_selected_line(rec) if "eval_selected" in rec else "")
         + (f"\nwrote {args.out}" if args.out else "")
     )
     if args.out is None:
         print(json.dumps({"true_returns": ev["true_returns"]}))
     return 0
+
+
+def _tries_line(rec: dict) -> str:
+    tries = rec["ppo_tries"]
+    scores = ", ".join(f"seed {t['seed']}: {t['score']:.1f}" for t in tries["tried"])
+    return (
+        f"\nPPO runs tried (training-reward score of each kept policy): {scores}; "
+        f"kept seed {tries['kept_seed']} (the returns above are its)"
+    )
 
 
 def _selected_line(rec: dict) -> str:

@@ -119,6 +119,7 @@ class Grid:
     select_every: int | None = None
     select_episodes: int = 5
     ppo_seed_offset: int = 0
+    ppo_tries: int = 1
 
     def cells(self) -> list[Cell]:
         """Cells in run order: seed-major, so a stopped grid has every variant's
@@ -169,7 +170,8 @@ class Grid:
         """A short hash of what a cell's result depends on besides its key and budget:
         the ``[fit]`` table, the evaluation episodes, the PPO settings (when not the
         zoo's), the ``[ppo_kwargs]`` table (when not empty), the policy selection (when
-        on), the PPO seed offset (when not 0) and the demos file's contents.
+        on), the PPO seed offset (when not 0), the PPO tries (when more than 1) and the
+        demos file's contents.
 
         Example:
             >>> g = Grid(name="t", envs=["Pendulum-v1"], variants=["oracle"], noise=[],
@@ -188,6 +190,8 @@ class Grid:
             parts["select"] = {"every": self.select_every, "episodes": self.select_episodes}
         if self.ppo_seed_offset:  # the same: lines with PPO seed = fit seed keep theirs
             parts["ppo_seed_offset"] = self.ppo_seed_offset
+        if self.ppo_tries > 1:  # the same: lines with one PPO run keep theirs
+            parts["ppo_tries"] = self.ppo_tries
         if cell.variant != "oracle":
             from gym_drex.store import sha256_file
 
@@ -255,8 +259,10 @@ def load_grid(path: str | os.PathLike) -> Grid:
     table of FitConfig knobs applied to every fitted cell, a ``[ppo_kwargs]`` table of
     PPO overrides, ``select_every`` / ``select_episodes`` (off / 5: keep the policy
     that scores best on the training reward too, see
-    :func:`~gym_drex.training.rl.train_policy`), and ``ppo_seed_offset`` (0: PPO's seed
-    is the cell's seed; N: seed + N, the same fits trained with other PPO seeds).
+    :func:`~gym_drex.training.rl.train_policy`), ``ppo_seed_offset`` (0: PPO's seed
+    is the cell's seed; N: seed + N, the same fits trained with other PPO seeds), and
+    ``ppo_tries`` (1; K: K PPO runs a cell, one after another, the best-scoring kept,
+    see ``train_policy``; needs ``select_every``).
 
     Example:
         >>> import tempfile, pathlib
@@ -280,7 +286,7 @@ def load_grid(path: str | os.PathLike) -> Grid:
         raise ValueError(f"{path.name} is not valid TOML: {e}") from e
     known = {"name", "envs", "variants", "noise", "seeds", "timesteps", "demos",
              "eval_episodes", "fit", "ppo", "ppo_kwargs", "select_every",
-             "select_episodes", "ppo_seed_offset"}  # fmt: skip
+             "select_episodes", "ppo_seed_offset", "ppo_tries"}  # fmt: skip
     unknown = sorted(set(data) - known)
     if unknown:
         raise ValueError(f"unknown key(s) {unknown} in {path.name}; known: {sorted(known)}")
@@ -322,6 +328,9 @@ def load_grid(path: str | os.PathLike) -> Grid:
     if "select_episodes" in data and "select_every" not in data:
         raise ValueError(f"`select_episodes` in {path.name} needs `select_every` (how often "
                          f"to check); it has none")  # fmt: skip
+    if "ppo_tries" in data and "select_every" not in data:
+        raise ValueError(f"`ppo_tries` in {path.name} needs `select_every` (the runs are "
+                         f"compared by their selection scores); it has none")  # fmt: skip
     grid = Grid(
         name=str(data.get("name", path.stem)),
         envs=envs,
@@ -338,6 +347,7 @@ def load_grid(path: str | os.PathLike) -> Grid:
         select_every=positive_int("select_every") if "select_every" in data else None,
         select_episodes=positive_int("select_episodes", 5),
         ppo_seed_offset=positive_int("ppo_seed_offset") if "ppo_seed_offset" in data else 0,
+        ppo_tries=positive_int("ppo_tries", 1),
     )
     if grid.ppo_kwargs:
         from gym_drex.training.rl import check_ppo_overrides
@@ -491,7 +501,8 @@ def run_cell(cell: Cell, grid: Grid, workdir: str) -> dict[str, Any]:
     record = train_policy(target, timesteps=grid.timesteps, seed=grid.ppo_seed(cell),
                           eval_episodes=grid.eval_episodes, ppo=grid.ppo,
                           ppo_kwargs=grid.ppo_kwargs, select_every=grid.select_every,
-                          select_episodes=grid.select_episodes)  # fmt: skip
+                          select_episodes=grid.select_episodes,
+                          ppo_tries=grid.ppo_tries)  # fmt: skip
     return {
         "cell": cell.key,
         "grid": grid.name,

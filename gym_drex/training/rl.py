@@ -444,6 +444,10 @@ def _selection_callback(target: Target, every: int, episodes: int, seed: int, ve
     return KeepBest()
 
 
+#: Seed step between the PPO runs of ``train_policy(ppo_tries=K)`` (as between fit tries).
+PPO_SEED_STRIDE = 1000
+
+
 @mujoco_warnings_once()
 def train_policy(
     target: Target,
@@ -458,6 +462,9 @@ def train_policy(
     ppo_kwargs: dict[str, Any] | None = None,
     select_every: int | None = None,
     select_episodes: int = 5,
+    ppo_tries: int = 1,
+    workers: int = 1,
+    env_modules: tuple[str, ...] | list[str] = (),
 ) -> dict[str, Any]:
     """Train SB3 PPO on ``target`` and evaluate it on the true reward.
 
@@ -474,6 +481,16 @@ def train_policy(
     env steps, not PPO's budget; their time is ``times_s["selection"]``, outside
     ``times_s["train"]``.
 
+    ``ppo_tries = K`` (1 by default; needs ``select_every``) trains K whole PPO runs,
+    seeded ``seed``, ``seed + 1000``, ..., and returns the record of the run whose
+    kept policy scores best on the training reward (``selection["best_mean"]``;
+    ties keep the earlier run). Every run is scored on the same episodes (selection
+    and evaluation seeded from ``seed``), so the first run is the one ``ppo_tries=1``
+    makes. The true returns of every run are in ``ppo_tries["tried"]`` for the
+    record; they are computed after the choice and never read by it. ``times_s``
+    sums the runs; ``workers`` runs that many at once, each in its own process
+    (which imports ``env_modules`` first, for envs registered by a module).
+
     Returns the JSON record (also written atomically to ``out`` when given): config,
     PPO settings and their source, true and learned returns, timings, versions.
 
@@ -482,11 +499,6 @@ def train_policy(
         >>> sorted(rec)[:3]  # doctest: +SKIP
         ['env_id', 'eval', 'ppo']
     """
-    import torch
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import VecNormalize
-
     if timesteps < 1:
         raise ValueError(f"`timesteps` should be a positive integer. Received {timesteps}")
     if eval_episodes < 1:
@@ -496,7 +508,94 @@ def train_policy(
                          f"Received {select_every!r}")  # fmt: skip
     if not (isinstance(select_episodes, int) and select_episodes >= 1):
         raise ValueError(f"`select_episodes` should be at least 1. Received {select_episodes!r}")
+    if isinstance(ppo_tries, bool) or not isinstance(ppo_tries, int) or ppo_tries < 1:
+        raise ValueError(f"`ppo_tries` should be a positive integer. Received {ppo_tries!r}")
+    if ppo_tries > 1 and select_every is None:
+        raise ValueError(f"`ppo_tries` = {ppo_tries} needs `select_every`: the runs are "
+                         f"compared by their selection scores. Received None")  # fmt: skip
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"`workers` should be a positive integer. Received {workers!r}")
     _check_eval_env(target)
+    ppo_hyperparams(target.base_env_id, ppo, ppo_kwargs)  # bad settings fail before any run
+    run = {"target": target, "timesteps": timesteps, "score_seed": seed,
+           "eval_episodes": eval_episodes, "ppo": ppo, "ppo_kwargs": ppo_kwargs,
+           "select_every": select_every, "select_episodes": select_episodes}  # fmt: skip
+    if ppo_tries == 1:
+        record = _train_run(seed=seed, progress=progress, save_policy=save_policy, **run)
+    else:
+        record = _train_tries(run, seed, ppo_tries, workers, tuple(env_modules), save_policy)
+    if out is not None:
+        with atomic_write(out, "w") as f:
+            json.dump(record, f, indent=2)
+            f.write("\n")
+    return record
+
+
+def _train_tries(run: dict[str, Any], seed: int, k: int, workers: int,
+                 env_modules: tuple[str, ...], save_policy) -> dict[str, Any]:  # fmt: skip
+    """``k`` PPO runs (see :func:`train_policy`'s ``ppo_tries``); the record of the one
+    whose kept policy scores best on the training reward."""
+    import tempfile
+
+    seeds = [seed + PPO_SEED_STRIDE * i for i in range(k)]
+    with tempfile.TemporaryDirectory(prefix="gym-drex-ppo-tries-") as tmp:
+        saves = [None if save_policy is None else str(Path(tmp) / f"try{i}.zip")
+                 for i in range(k)]  # fmt: skip
+        pairs = list(zip(seeds, saves, strict=True))
+        if workers == 1:
+            records = [_train_run(seed=s, save_policy=p, **run) for s, p in pairs]
+        else:
+            import concurrent.futures as cf
+            import multiprocessing as mp
+
+            with cf.ProcessPoolExecutor(min(workers, k), mp_context=mp.get_context("spawn"),
+                                        initializer=_import_modules,
+                                        initargs=(env_modules,)) as pool:  # fmt: skip
+                futures = [pool.submit(_train_run, seed=s, save_policy=p, **run)
+                           for s, p in pairs]  # fmt: skip
+                records = [f.result() for f in futures]
+        scores = [r["selection"]["best_mean"] for r in records]
+        kept = max(range(k), key=lambda i: (scores[i], -i))  # ties keep the earlier run
+        if save_policy is not None:
+            os.replace(saves[kept], save_policy)
+    record = dict(records[kept])
+    record["seed"] = seed
+    record["times_s"] = {key: round(sum(r["times_s"][key] for r in records), 2)
+                         for key in record["times_s"]}  # fmt: skip
+    record["ppo_tries"] = {
+        "rule": "highest training-reward score of the kept policy (selection best_mean)",
+        "kept_seed": seeds[kept],
+        "tried": [{"seed": s, "score": r["selection"]["best_mean"],
+                   "best_step": r["selection"]["best_step"],
+                   "train_s": r["times_s"]["train"],
+                   # recorded after the choice, for the record; never read by it
+                   "true_mean": r["eval"]["true_mean"],
+                   "true_mean_selected": r["eval_selected"]["true_mean"]}
+                  for s, r in zip(seeds, records, strict=True)],
+    }  # fmt: skip
+    return record
+
+
+def _import_modules(modules: tuple[str, ...]) -> None:
+    import importlib
+
+    for name in modules:
+        importlib.import_module(name)
+
+
+@mujoco_warnings_once()
+def _train_run(
+    target: Target, *, timesteps: int, seed: int, score_seed: int, eval_episodes: int,
+    ppo: str, ppo_kwargs: dict[str, Any] | None, select_every: int | None,
+    select_episodes: int, progress: bool = False, save_policy=None,
+) -> dict[str, Any]:  # fmt: skip
+    """One PPO run seeded ``seed``; its selection and evaluation episodes are seeded
+    from ``score_seed`` (the same for every run of ``ppo_tries``)."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
     torch.set_num_threads(1)
     kwargs, info = ppo_hyperparams(target.base_env_id, ppo, ppo_kwargs)
     t0 = time.perf_counter()
@@ -509,7 +608,7 @@ def train_policy(
     model = PPO(policy, venv, seed=seed, device="cpu", verbose=0, **kwargs)
     keep = None
     if select_every is not None:
-        keep = _selection_callback(target, select_every, select_episodes, seed, venv)
+        keep = _selection_callback(target, select_every, select_episodes, score_seed, venv)
     model.learn(total_timesteps=timesteps, progress_bar=progress, callback=keep)
     if keep is not None:
         keep.finish()
@@ -519,7 +618,7 @@ def train_policy(
         normalizer.training = False
     t1 = time.perf_counter()
     ev = evaluate_policy(model, normalizer, target.base_env_id, episodes=eval_episodes,
-                         seed=10_000 + seed, reward_model=target.reward_model)  # fmt: skip
+                         seed=10_000 + score_seed, reward_model=target.reward_model)  # fmt: skip
     t_eval = time.perf_counter() - t1
     if save_policy is not None:
         model.save(str(save_policy))
@@ -527,10 +626,10 @@ def train_policy(
     if keep is not None:
         keep.restore_best()
         selected = evaluate_policy(model, normalizer, target.base_env_id,
-                                   episodes=eval_episodes, seed=10_000 + seed,
+                                   episodes=eval_episodes, seed=10_000 + score_seed,
                                    reward_model=target.reward_model)  # fmt: skip
     venv.close()
-    record = {
+    return {
         "kind": "train",
         "variant": target.variant,
         "target": target.train_env_id,
@@ -549,8 +648,3 @@ def train_policy(
         "versions": library_versions("stable_baselines3"),
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},
     }
-    if out is not None:
-        with atomic_write(out, "w") as f:
-            json.dump(record, f, indent=2)
-            f.write("\n")
-    return record
