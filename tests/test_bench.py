@@ -836,6 +836,12 @@ def test_a_grid_cell_can_try_several_ppo_runs(tmp_path):
     (line,) = run_grid(grid, tmp_path / "r.jsonl", workers=1, workdir=tmp_path / "runs")
     tries = line["train"]["ppo_tries"]
     assert [t["seed"] for t in tries["tried"]] == [3, 1003] and line["train"]["seed"] == 3
+    text = write_report([tmp_path / "r.jsonl"], tmp_path / "report", grids=[grid]).read_text()
+    assert "PPO runs tried" in text
+    kept = tries["kept_seed"]
+    assert sum(f"| `{cell.key}` | {s} |" in text for s in (3, 1003)) == 2
+    (kept_row,) = [x for x in text.splitlines() if x.endswith("| kept |")]
+    assert kept_row.startswith(f"| `{cell.key}` | {kept} |")
     with pytest.raises(ValueError, match="`ppo_tries` in g.toml needs `select_every`"):
         load_grid(_grid_file(tmp_path, "ppo_tries = 2\n" + body.replace(
             "select_every = 32\nselect_episodes = 1\n", "")))  # fmt: skip

@@ -519,6 +519,31 @@ def _table_selected(d: _Data, lines: list[str]) -> None:
     lines.append("")
 
 
+def _table_ppo_tries(d: _Data, lines: list[str]) -> None:
+    """Cells that tried several PPO runs: each run's score and true returns."""
+    rows = [r for r in d.rows if r["train"].get("ppo_tries")]
+    if not rows:
+        return
+    lines += [f"## {_next_section(lines)}. PPO runs tried", ""]
+    lines += [
+        "These cells trained several PPO runs and kept the one whose kept policy scored "
+        "best on the training reward (the score below); the tables above use that run. "
+        "Every run's true returns are shown for the record: they were computed after "
+        "the choice and did not enter it.",
+        "",
+    ]
+    body = []
+    for r in sorted(rows, key=lambda r: (r["env_id"], r["timesteps"], r["cell"])):
+        tries = r["train"]["ppo_tries"]
+        for t in tries["tried"]:
+            body.append([f"`{r['cell']}`", str(t["seed"]), _num(t["score"], 1),
+                         _num(t["true_mean"]), _num(t["true_mean_selected"]),
+                         "kept" if t["seed"] == tries["kept_seed"] else ""])  # fmt: skip
+    lines += _table(["cell", "PPO seed", "training-reward score", "final policy",
+                     "kept policy", "run"], body, align="lrrrrl")  # fmt: skip
+    lines.append("")
+
+
 def _missing(d: _Data, planned: set, grid_notes: list[str], lines: list[str]) -> None:
     lines += ["## 5. Planned cells without a result", ""]
     done = {(r["cell"], int(r["timesteps"])) for r in d.rows}
@@ -753,6 +778,7 @@ def write_report(
     _table_fidelity(data, lines)
     _missing(data, planned, grid_notes, lines)
     _table_selected(data, lines)
+    _table_ppo_tries(data, lines)
     _superseded(superseded, configs, lines)
 
     _plot(data, png_path)
