@@ -827,13 +827,17 @@ def test_a_grid_cell_can_try_several_ppo_runs(tmp_path):
             "seeds = [3]\ntimesteps = 64\neval_episodes = 1\nselect_every = 32\n"
             "select_episodes = 1\n[ppo_kwargs]\nn_steps = 32\nbatch_size = 32\n")  # fmt: skip
     plain = load_grid(_grid_file(tmp_path, body))
-    grid = load_grid(_grid_file(tmp_path, "ppo_tries = 2\n" + body))
+    grid_file = tmp_path / "tries.toml"  # _grid_file rewrites g.toml below
+    grid_file.write_text("ppo_tries = 2\n" + body)
+    grid = load_grid(grid_file)
     cell = grid.cells()[0]
     assert (plain.ppo_tries, grid.ppo_tries) == (1, 2)
     assert grid.fingerprint(cell) != plain.fingerprint(cell)
     assert load_grid(_grid_file(tmp_path, "ppo_tries = 1\n" + body)).fingerprint(
         cell) == plain.fingerprint(cell)  # fmt: skip
-    (line,) = run_grid(grid, tmp_path / "r.jsonl", workers=1, workdir=tmp_path / "runs")
+    assert main(["bench", str(grid_file), "-r", str(tmp_path / "r.jsonl"), "--workers", "1",
+                 "--ppo-workers", "2", "--workdir", str(tmp_path / "runs")]) == 0  # fmt: skip
+    (line,) = read_results([tmp_path / "r.jsonl"])
     tries = line["train"]["ppo_tries"]
     assert [t["seed"] for t in tries["tried"]] == [3, 1003] and line["train"]["seed"] == 3
     text = write_report([tmp_path / "r.jsonl"], tmp_path / "report", grids=[grid]).read_text()
@@ -847,3 +851,5 @@ def test_a_grid_cell_can_try_several_ppo_runs(tmp_path):
             "select_every = 32\nselect_episodes = 1\n", "")))  # fmt: skip
     with pytest.raises(ValueError, match="`ppo_tries` in g.toml should be a positive"):
         load_grid(_grid_file(tmp_path, "ppo_tries = 0\n" + body))
+    with pytest.raises(ValueError, match="`ppo_workers` should be a positive integer"):
+        run_grid(grid, tmp_path / "q.jsonl", workdir=tmp_path / "runs", ppo_workers=0)

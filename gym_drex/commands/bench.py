@@ -28,6 +28,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--executor", choices=("local", "ray"), default="local",
                    help="local process pool, or Ray tasks (default: local)")  # fmt: skip
     p.add_argument("--workers", type=int, default=None, help="parallel cells (default: cores)")
+    p.add_argument("--ppo-workers", type=int, default=1, metavar="N",
+                   help="for grids with ppo_tries: run N of a cell's PPO runs at once "
+                   "(one process each; default: 1)")  # fmt: skip
     p.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
     p.add_argument("--workdir", default="runs", help="where fitted models go (default: runs)")
     p.add_argument("--report", nargs="+", default=None, metavar="RESULTS",
@@ -75,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         lines = run_grid(grid, results, executor=args.executor, workers=args.workers,
-                         address=args.address, workdir=args.workdir, log=log)  # fmt: skip
+                         address=args.address, workdir=args.workdir, log=log,
+                         ppo_workers=args.ppo_workers)  # fmt: skip
     except KeyboardInterrupt:
         print(f"gym-drex bench: interrupted; the cells that finished are in {results}. "
               "Rerun the same command to continue.", file=sys.stderr)  # fmt: skip

@@ -469,8 +469,11 @@ def knobs_match(recorded: dict[str, Any], config: dict[str, Any]) -> bool:
     return all(recorded[k] == v for k, v in config.items() if k in recorded)
 
 
-def run_cell(cell: Cell, grid: Grid, workdir: str) -> dict[str, Any]:
+def run_cell(cell: Cell, grid: Grid, workdir: str, ppo_workers: int = 1) -> dict[str, Any]:
     """Fit (unless oracle), train PPO and evaluate one cell; returns its JSON line.
+
+    ``ppo_workers`` runs that many of the cell's ``ppo_tries`` at once, one process
+    each (the result is the same as one after another).
 
     Example:
         >>> run_cell(Cell("Pendulum-v1", "oracle", None, 0), grid, "runs")  # doctest: +SKIP
@@ -502,7 +505,8 @@ def run_cell(cell: Cell, grid: Grid, workdir: str) -> dict[str, Any]:
                           eval_episodes=grid.eval_episodes, ppo=grid.ppo,
                           ppo_kwargs=grid.ppo_kwargs, select_every=grid.select_every,
                           select_episodes=grid.select_episodes,
-                          ppo_tries=grid.ppo_tries)  # fmt: skip
+                          ppo_tries=grid.ppo_tries,
+                          workers=min(ppo_workers, grid.ppo_tries))  # fmt: skip
     return {
         "cell": cell.key,
         "grid": grid.name,
@@ -596,8 +600,14 @@ def run_grid(
     address: str | None = None,
     workdir: str | os.PathLike = "runs",
     log=None,
+    ppo_workers: int = 1,
 ) -> list[dict[str, Any]]:
     """Run every cell not yet in ``results``; returns the lines written now.
+
+    ``workers`` cells run at once; each runs ``ppo_workers`` of its PPO tries
+    (``ppo_tries``) at once, so a grid with two tries a cell can use two cores per
+    cell (``workers=1, ppo_workers=2`` on two cores: each cell finishes in about the
+    time of one PPO run).
 
     A cell that fails is logged and does not stop the others; their lines are still
     written, and a :class:`RuntimeError` naming the failed cells is raised at the end
@@ -608,6 +618,8 @@ def run_grid(
     """
     if executor not in ("local", "ray"):
         raise ValueError(f"`executor` should be 'local' or 'ray'. Received {executor!r}")
+    if isinstance(ppo_workers, bool) or not isinstance(ppo_workers, int) or ppo_workers < 1:
+        raise ValueError(f"`ppo_workers` should be a positive integer. Received {ppo_workers!r}")
     results = Path(results)
     prints = {c.key: grid.fingerprint(c) for c in grid.cells()}
     configs = {c.key: grid.fit_config(c) for c in grid.cells()}
@@ -640,7 +652,7 @@ def run_grid(
                                       initializer=_init_local_worker,
                                       initargs=(os.getpid(),))  # fmt: skip
         try:
-            futures = {pool.submit(run_cell, c, grid, workdir): c for c in todo}
+            futures = {pool.submit(run_cell, c, grid, workdir, ppo_workers): c for c in todo}
             for fut in cf.as_completed(futures):
                 try:
                     line = fut.result()
@@ -663,8 +675,9 @@ def run_grid(
                 ray.init(address=address)
             else:
                 ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False)
-        remote = ray.remote(num_cpus=1, max_retries=0)(_ray_cell)
-        pending = {remote.remote(c, grid, workdir): c for c in todo}
+        cpus = min(ppo_workers, grid.ppo_tries)
+        remote = ray.remote(num_cpus=cpus, max_retries=0)(_ray_cell)
+        pending = {remote.remote(c, grid, workdir, ppo_workers): c for c in todo}
         try:
             while pending:
                 ready, _ = ray.wait(list(pending), num_returns=1)
@@ -692,9 +705,9 @@ def run_grid(
     return written
 
 
-def _ray_cell(cell: Cell, grid: Grid, workdir: str) -> dict[str, Any]:
+def _ray_cell(cell: Cell, grid: Grid, workdir: str, ppo_workers: int = 1) -> dict[str, Any]:
     _init_worker()
-    return run_cell(cell, grid, workdir)
+    return run_cell(cell, grid, workdir, ppo_workers)
 
 
 def read_results(

@@ -549,8 +549,8 @@ def _train_tries(run: dict[str, Any], seed: int, k: int, workers: int,
             import multiprocessing as mp
 
             with cf.ProcessPoolExecutor(min(workers, k), mp_context=mp.get_context("spawn"),
-                                        initializer=_import_modules,
-                                        initargs=(env_modules,)) as pool:  # fmt: skip
+                                        initializer=_init_try_worker,
+                                        initargs=(env_modules, os.getpid())) as pool:  # fmt: skip
                 futures = [pool.submit(_train_run, seed=s, save_policy=p, **run)
                            for s, p in pairs]  # fmt: skip
                 records = [f.result() for f in futures]
@@ -576,9 +576,12 @@ def _train_tries(run: dict[str, Any], seed: int, k: int, workers: int,
     return record
 
 
-def _import_modules(modules: tuple[str, ...]) -> None:
+def _init_try_worker(modules: tuple[str, ...], parent: int) -> None:
     import importlib
 
+    from gym_drex.training.bench import _exit_with_parent
+
+    _exit_with_parent(parent)  # a killed train (or bench cell) leaves no run going
     for name in modules:
         importlib.import_module(name)
 
