@@ -226,7 +226,7 @@ def test_ppo_tries_keep_the_run_whose_kept_policy_scores_best(pendulum_model, tm
     kw = dict(timesteps=256, eval_episodes=2, ppo="sb3", seed=3, select_every=128,
               select_episodes=2, ppo_kwargs={"n_steps": 128, "batch_size": 64})  # fmt: skip
     target = resolve_target(str(pendulum_model))
-    rec = train_policy(target, ppo_tries=3, save_policy=tmp_path / "p.zip", **kw)
+    rec = train_policy(target, ppo_tries=3, save_policy=tmp_path / "p", **kw)
     tries = rec["ppo_tries"]
     assert [t["seed"] for t in tries["tried"]] == [3, 1003, 2003]
     scores = [t["score"] for t in tries["tried"]]

@@ -535,6 +535,7 @@ def _train_tries(run: dict[str, Any], seed: int, k: int, workers: int,
                  env_modules: tuple[str, ...], save_policy) -> dict[str, Any]:  # fmt: skip
     """``k`` PPO runs (see :func:`train_policy`'s ``ppo_tries``); the record of the one
     whose kept policy scores best on the training reward."""
+    import shutil
     import tempfile
 
     seeds = [seed + PPO_SEED_STRIDE * i for i in range(k)]
@@ -556,8 +557,10 @@ def _train_tries(run: dict[str, Any], seed: int, k: int, workers: int,
                 records = [f.result() for f in futures]
         scores = [r["selection"]["best_mean"] for r in records]
         kept = max(range(k), key=lambda i: (scores[i], -i))  # ties keep the earlier run
-        if save_policy is not None:
-            os.replace(saves[kept], save_policy)
+        if save_policy is not None:  # where SB3 would have saved it: ".zip" added if no suffix
+            dest = Path(save_policy)
+            dest = dest if dest.suffix else dest.with_suffix(".zip")
+            shutil.move(saves[kept], dest)  # the temporary folder may be on another device
     record = dict(records[kept])
     record["seed"] = seed
     record["times_s"] = {key: round(sum(r["times_s"][key] for r in records), 2)
