@@ -473,23 +473,30 @@ def _next_section(lines: list[str]) -> int:
     return 1 + sum(1 for x in lines if x.startswith("## ") and x[3:4].isdigit())
 
 
+def _section_rows(d: _Data, lines: list[str], key: str, title: str, intro: str) -> list:
+    """The rows whose train record has ``key``, sorted by env, budget and cell; when
+    there are any, a numbered section's heading and opening paragraph are added."""
+    rows = [r for r in d.rows if r["train"].get(key)]
+    if rows:
+        lines += [f"## {_next_section(lines)}. {title}", "", intro, ""]
+    return sorted(rows, key=lambda r: (r["env_id"], r["timesteps"], r["cell"]))
+
+
 def _table_selected(d: _Data, lines: list[str]) -> None:
     """Cells trained with policy selection: the final policy beside the kept one."""
-    rows = [r for r in d.rows if r["train"].get("eval_selected")]
-    if not rows:
-        return
-    lines += [f"## {_next_section(lines)}. The policy kept by its training reward", ""]
-    lines += [
+    rows = _section_rows(
+        d, lines, "eval_selected", "The policy kept by its training reward",
         "These cells also scored the policy on the reward PPO trained on (the learned "
         "one; the true one for the oracle) during training and kept the best; no true "
         "reward chose it. Both policies are evaluated on the true reward, with the same "
         "episodes. The tables above use the final policy.",
-        "",
-    ]
+    )  # fmt: skip
+    if not rows:
+        return
     header = ["cell", "budget", "final policy", "kept: step", "kept: training-reward return",
               "kept policy", "checks"]  # fmt: skip
     body, by_group = [], defaultdict(lambda: ([], []))
-    for r in sorted(rows, key=lambda r: (r["env_id"], r["timesteps"], r["cell"])):
+    for r in rows:
         sel, kept = r["train"]["selection"], r["train"]["eval_selected"]["true_mean"]
         body.append([f"`{r['cell']}`", _budget(int(r["timesteps"])), _num(_score(r)),
                      f"{sel['best_step']:,}", _num(sel["best_mean"], 1), _num(kept),
@@ -521,19 +528,17 @@ def _table_selected(d: _Data, lines: list[str]) -> None:
 
 def _table_ppo_tries(d: _Data, lines: list[str]) -> None:
     """Cells that tried several PPO runs: each run's score and true returns."""
-    rows = [r for r in d.rows if r["train"].get("ppo_tries")]
-    if not rows:
-        return
-    lines += [f"## {_next_section(lines)}. PPO runs tried", ""]
-    lines += [
+    rows = _section_rows(
+        d, lines, "ppo_tries", "PPO runs tried",
         "These cells trained several PPO runs and kept the one whose kept policy scored "
         "best on the training reward (the score below); the tables above use that run. "
         "Every run's true returns are shown for the record: they were computed after "
         "the choice and did not enter it.",
-        "",
-    ]
+    )  # fmt: skip
+    if not rows:
+        return
     body = []
-    for r in sorted(rows, key=lambda r: (r["env_id"], r["timesteps"], r["cell"])):
+    for r in rows:
         tries = r["train"]["ppo_tries"]
         for t in tries["tried"]:
             body.append([f"`{r['cell']}`", str(t["seed"]), _num(t["score"], 1),
