@@ -528,13 +528,11 @@ def _table_selected(d: _Data, lines: list[str]) -> None:
 
 def _table_ppo_tries(d: _Data, lines: list[str]) -> None:
     """Cells that tried several PPO runs: each run's score and true returns."""
-    rows = _section_rows(
-        d, lines, "ppo_tries", "PPO runs tried",
-        "These cells trained several PPO runs and kept the one whose kept policy scored "
-        "best on the training reward (the score below); the tables above use that run. "
-        "Every run's true returns are shown for the record: they were computed after "
-        "the choice and did not enter it.",
-    )  # fmt: skip
+    intro = ("These cells trained several PPO runs and kept the one whose kept policy "
+             "scored best on the training reward (the score below); the tables above use "
+             "that run. Every run's true returns are shown for the record: they were "
+             "computed after the choice and did not enter it.")  # fmt: skip
+    rows = _section_rows(d, lines, "ppo_tries", "PPO runs tried", intro)
     if not rows:
         return
     body = []
