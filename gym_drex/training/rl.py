@@ -581,10 +581,15 @@ def _train_tries(run: dict[str, Any], seed: int, k: int, workers: int,
 
 def _init_try_worker(modules: tuple[str, ...], parent: int) -> None:
     import importlib
+    import warnings
 
+    from gym_drex.training._mujoco import MujocoWarning
     from gym_drex.training.bench import _exit_with_parent
 
     _exit_with_parent(parent)  # a killed train (or bench cell) leaves no run going
+    # The parent made the same envs before the pool (the evaluation check) and showed
+    # MuJoCo's warnings once; each worker would show them again.
+    warnings.simplefilter("ignore", MujocoWarning)
     for name in modules:
         importlib.import_module(name)
 
