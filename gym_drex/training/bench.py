@@ -505,8 +505,7 @@ def run_cell(cell: Cell, grid: Grid, workdir: str, ppo_workers: int = 1) -> dict
                           eval_episodes=grid.eval_episodes, ppo=grid.ppo,
                           ppo_kwargs=grid.ppo_kwargs, select_every=grid.select_every,
                           select_episodes=grid.select_episodes,
-                          ppo_tries=grid.ppo_tries,
-                          workers=min(ppo_workers, grid.ppo_tries))  # fmt: skip
+                          ppo_tries=grid.ppo_tries, workers=ppo_workers)  # fmt: skip
     return {
         "cell": cell.key,
         "grid": grid.name,
@@ -618,8 +617,9 @@ def run_grid(
     """
     if executor not in ("local", "ray"):
         raise ValueError(f"`executor` should be 'local' or 'ray'. Received {executor!r}")
-    if isinstance(ppo_workers, bool) or not isinstance(ppo_workers, int) or ppo_workers < 1:
-        raise ValueError(f"`ppo_workers` should be a positive integer. Received {ppo_workers!r}")
+    from gym_drex.training.rl import check_positive_int
+
+    check_positive_int(ppo_workers, "ppo_workers")
     results = Path(results)
     prints = {c.key: grid.fingerprint(c) for c in grid.cells()}
     configs = {c.key: grid.fit_config(c) for c in grid.cells()}

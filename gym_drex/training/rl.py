@@ -26,6 +26,7 @@ import numpy as np
 
 from gym_drex._format import atomic_write
 from gym_drex.training._mujoco import mujoco_warnings_once
+from gym_drex.training.config import FIT_SEED_STRIDE
 from gym_drex.training.report import library_versions
 
 __all__ = ["ppo_hyperparams", "resolve_target", "Target", "train_policy", "evaluate_policy"]
@@ -444,8 +445,20 @@ def _selection_callback(target: Target, every: int, episodes: int, seed: int, ve
     return KeepBest()
 
 
-#: Seed step between the PPO runs of ``train_policy(ppo_tries=K)`` (as between fit tries).
-PPO_SEED_STRIDE = 1000
+#: Seed step between the PPO runs of ``train_policy(ppo_tries=K)``: the fit tries' step.
+PPO_SEED_STRIDE = FIT_SEED_STRIDE
+
+
+def check_positive_int(value: Any, name: str) -> int:
+    """``value`` if it is a positive integer (not a bool), else a ValueError naming it.
+
+    Example:
+        >>> check_positive_int(2, "workers")
+        2
+    """
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"`{name}` should be a positive integer. Received {value!r}")
+    return value
 
 
 @mujoco_warnings_once()
@@ -508,13 +521,11 @@ def train_policy(
                          f"Received {select_every!r}")  # fmt: skip
     if not (isinstance(select_episodes, int) and select_episodes >= 1):
         raise ValueError(f"`select_episodes` should be at least 1. Received {select_episodes!r}")
-    if isinstance(ppo_tries, bool) or not isinstance(ppo_tries, int) or ppo_tries < 1:
-        raise ValueError(f"`ppo_tries` should be a positive integer. Received {ppo_tries!r}")
+    check_positive_int(ppo_tries, "ppo_tries")
+    check_positive_int(workers, "workers")
     if ppo_tries > 1 and select_every is None:
         raise ValueError(f"`ppo_tries` = {ppo_tries} needs `select_every`: the runs are "
                          f"compared by their selection scores. Received None")  # fmt: skip
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"`workers` should be a positive integer. Received {workers!r}")
     _check_eval_env(target)
     ppo_hyperparams(target.base_env_id, ppo, ppo_kwargs)  # bad settings fail before any run
     run = {"target": target, "timesteps": timesteps, "score_seed": seed,
@@ -584,9 +595,9 @@ def _init_try_worker(modules: tuple[str, ...], parent: int) -> None:
     import warnings
 
     from gym_drex.training._mujoco import MujocoWarning
-    from gym_drex.training.bench import _exit_with_parent
+    from gym_drex.training.bench import _init_local_worker
 
-    _exit_with_parent(parent)  # a killed train (or bench cell) leaves no run going
+    _init_local_worker(parent)  # one torch thread; a killed parent leaves no run going
     # The parent made the same envs before the pool (the evaluation check) and showed
     # MuJoCo's warnings once; each worker would show them again.
     warnings.simplefilter("ignore", MujocoWarning)
