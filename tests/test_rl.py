@@ -10,6 +10,9 @@ from gym_drex.cli import main
 from gym_drex.training.rl import (
     _check_eval_env,
     _safe_policy_kwargs,
+    evaluate_policy,
+    load_trained_policy,
+    policy_paths,
     ppo_hyperparams,
     resolve_target,
     train_policy,
@@ -52,6 +55,17 @@ def test_resolve_target(pendulum_model):
     assert (t.variant, t.base_env_id, t.registered) == ("learned", "Pendulum-v1", False)
     t = resolve_target("DREX-HalfCheetah-v0")
     assert t.registered and t.base_env_id == "HalfCheetah-v5"
+
+
+def test_resolve_target_errors_name_the_argument(tmp_path):
+    with pytest.raises(ValueError, match=r"`target` should be a model folder .* Received "
+                                         r"'.*no-such-model': no such file"):  # fmt: skip
+        resolve_target(str(tmp_path / "no-such-model"))
+    with pytest.raises(ValueError, match="`env` applies to a model folder"):
+        resolve_target("DREX-Hopper-v0", env="Walker2d-v5")
+    with pytest.raises(TypeError, match=r"`target` should be a Target, e.g. "
+                                        r"resolve_target\('Pendulum-v1'\)"):  # fmt: skip
+        train_policy("Pendulum-v1", timesteps=64)
 
 
 def test_train_policy_record(pendulum_model, tmp_path):
@@ -205,7 +219,7 @@ def test_policy_selection_arguments_are_checked():
     for bad in (0, -5, 1.5):
         with pytest.raises(ValueError, match="`select_every` should be a positive"):
             train_policy(resolve_target("Pendulum-v1"), timesteps=64, select_every=bad)
-    with pytest.raises(ValueError, match="`select_episodes` should be at least 1"):
+    with pytest.raises(ValueError, match="`select_episodes` should be a positive integer"):
         train_policy(resolve_target("Pendulum-v1"), timesteps=64, select_every=10,
                      select_episodes=0)  # fmt: skip
 
@@ -226,14 +240,20 @@ def test_ppo_tries_keep_the_run_whose_kept_policy_scores_best(pendulum_model, tm
     kw = dict(timesteps=256, eval_episodes=2, ppo="sb3", seed=3, select_every=128,
               select_episodes=2, ppo_kwargs={"n_steps": 128, "batch_size": 64})  # fmt: skip
     target = resolve_target(str(pendulum_model))
-    rec = train_policy(target, ppo_tries=3, save_policy=tmp_path / "p", **kw)
+    rec = train_policy(target, ppo_tries=3, save_policy=tmp_path / "new" / "p", **kw)
     tries = rec["ppo_tries"]
     assert [t["seed"] for t in tries["tried"]] == [3, 1003, 2003]
     scores = [t["score"] for t in tries["tried"]]
     kept = scores.index(max(scores))  # the first of equal best scores
     assert tries["kept_seed"] == 3 + 1000 * kept
     assert rec["seed"] == 3 and rec["selection"]["best_mean"] == scores[kept]
-    assert (tmp_path / "p.zip").is_file() and len(list(tmp_path.iterdir())) == 1
+    # The kept run's files, in a folder made for them; the other runs' are gone.
+    assert sorted(rec["saved"]) == ["final", "final_obs_norm", "selected", "selected_obs_norm"]
+    assert sorted(p.name for p in (tmp_path / "new").iterdir()) == [
+        "p.obs_norm.npz", "p.selected.obs_norm.npz", "p.selected.zip", "p.zip"]  # fmt: skip
+    policy = load_trained_policy(tmp_path / "new" / "p")
+    assert evaluate_policy(policy, None, "Pendulum-v1", episodes=2, seed=10_003,
+                           reward_model=str(pendulum_model)) == rec["eval"]  # fmt: skip
     # The first try is the single run; every try is scored on the same episodes.
     single = train_policy(target, **kw)
     assert tries["tried"][0]["score"] == single["selection"]["best_mean"]
@@ -263,7 +283,28 @@ def test_ppo_tries_in_worker_processes_match_one_after_another(pendulum_model):
     assert a["eval_selected"] == b["eval_selected"]
 
 
-def test_ppo_tries_arguments_are_checked():
+def test_saved_policies_replay_their_evaluations(pendulum_model, tmp_path):
+    # The final and the kept policy, each with its observation statistics (SB3's
+    # defaults plus VecNormalize), give the record's returns again when loaded.
+    rec = train_policy(resolve_target(str(pendulum_model)), timesteps=256, eval_episodes=2,
+                       ppo="sb3", seed=1, select_every=128, select_episodes=1,
+                       ppo_kwargs={"n_steps": 128, "batch_size": 64},
+                       save_policy=tmp_path / "pol.zip")  # fmt: skip
+    assert rec["saved"] == {k: str(v) for k, v in policy_paths(tmp_path / "pol.zip").items()}
+    for name, ev in (("pol.zip", rec["eval"]), ("pol.selected.zip", rec["eval_selected"])):
+        policy = load_trained_policy(tmp_path / name)
+        assert policy.obs_stats is not None and policy.obs_stats["mean"].shape == (3,)
+        assert evaluate_policy(policy, None, "Pendulum-v1", episodes=2, seed=10_001,
+                               reward_model=str(pendulum_model)) == ev  # fmt: skip
+    # Statistics without their arrays are refused, naming the file.
+    import numpy as np
+
+    np.savez(tmp_path / "pol.obs_norm.npz", epsilon=1e-8)
+    with pytest.raises(ValueError, match=r"observation statistics .*pol\.obs_norm\.npz"):
+        load_trained_policy(tmp_path / "pol.zip")
+
+
+def test_ppo_tries_arguments_are_checked(capsys):
     t = resolve_target("Pendulum-v1")
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ValueError, match="`ppo_tries` should be a positive integer"):
@@ -272,6 +313,15 @@ def test_ppo_tries_arguments_are_checked():
         train_policy(t, timesteps=64, ppo_tries=2)
     with pytest.raises(ValueError, match="`workers` should be a positive integer"):
         train_policy(t, timesteps=64, select_every=32, ppo_tries=2, workers=0)
+    with pytest.raises(TypeError, match=r"`env_modules` should be a list .* pass \['my_envs'\]"):
+        train_policy(t, timesteps=64, select_every=32, ppo_tries=2, env_modules="my_envs")
+    for name in ("timesteps", "eval_episodes"):
+        with pytest.raises(ValueError, match=f"`{name}` should be a positive integer. "
+                                             "Received '10'"):  # fmt: skip
+            train_policy(t, **{"timesteps": 64, name: "10"})
+    assert main(["train", "Pendulum-v1", "--timesteps", "64", "--workers", "2"]) == 1
+    assert "--workers 2 runs PPO tries side by side; it needs --ppo-tries 2" in (
+        capsys.readouterr().err)
 
 
 def test_train_verb_ppo_tries(tmp_path, capsys):
@@ -279,8 +329,10 @@ def test_train_verb_ppo_tries(tmp_path, capsys):
     assert main(["train", "Pendulum-v1", "--timesteps", "64", "--eval-episodes", "1",
                  "--ppo", "sb3", "--ppo-kwargs", '{"n_steps": 32, "batch_size": 32}',
                  "--select-every", "32", "--select-episodes", "1", "--ppo-tries", "2",
-                 "-o", str(out)]) == 0  # fmt: skip
+                 "--save-policy", str(tmp_path / "pol"), "-o", str(out)]) == 0  # fmt: skip
     rec = json.loads(out.read_text())
     assert [t["seed"] for t in rec["ppo_tries"]["tried"]] == [0, 1000]
     text = capsys.readouterr().out
     assert "PPO runs tried" in text and f"kept seed {rec['ppo_tries']['kept_seed']}" in text
+    assert " s summed over the runs, settings" in text
+    assert f"saved {tmp_path / 'pol.zip'}\n" in text and "pol.selected.obs_norm.npz" in text

@@ -34,7 +34,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of PPO and the evaluation")
     p.add_argument("--eval-episodes", type=int, default=10, help="true-reward episodes")
     p.add_argument("-o", "--out", default=None, help="write the JSON record here")
-    p.add_argument("--save-policy", default=None, metavar="ZIP", help="save the PPO policy")
+    p.add_argument(
+        "--save-policy", default=None, metavar="ZIP",
+        help="save the final PPO policy here (SB3 zip), the kept one (--select-every) as "
+        "<stem>.selected.zip, and their observation statistics as <stem>[.selected]"
+        ".obs_norm.npz where PPO normalised them; gym_drex.training.rl.load_trained_policy "
+        "reads them back",
+    )  # fmt: skip
     p.add_argument(
         "--ppo", choices=("zoo", "sb3"), default="zoo",
         help="PPO settings: the RL Zoo's tuned ones, or SB3 defaults + VecNormalize",
@@ -75,6 +81,9 @@ def run(args: argparse.Namespace) -> int:
     require_torch()
     from gym_drex.training.rl import resolve_target, train_policy
 
+    if args.workers > 1 and args.ppo_tries == 1:
+        raise ValueError(f"--workers {args.workers} runs PPO tries side by side; it needs "
+                         f"--ppo-tries 2 or more. Received --ppo-tries 1")  # fmt: skip
     target = resolve_target(args.target, env=args.env, env_kwargs=parse_env_kwargs(args.env_kwargs))
     rec = train_policy(target, timesteps=args.timesteps, seed=args.seed,
                        eval_episodes=args.eval_episodes, out=args.out,
@@ -89,11 +98,13 @@ def run(args: argparse.Namespace) -> int:
     learned = ev["learned_returns"]
     print(
         f"{rec['variant']} PPO on {rec['target']} ({rec['timesteps']} steps, "
-        f"{rec['times_s']['train']:.0f} s, settings: {rec['ppo']['source']})\n"
+        f"{rec['times_s']['train']:.0f} s{' summed over the runs' if 'ppo_tries' in rec else ''}"
+        f", settings: {rec['ppo']['source']})\n"
         f"true return over {ev['episodes']} episodes: {ev['true_mean']:.1f} +- {ev['true_std']:.1f}"
         + (f"; learned return {sum(learned) / len(learned):.1f}" if learned else "")
         + (_tries_line(rec) if "ppo_tries" in rec else "")
         + (_selected_line(rec) if "eval_selected" in rec else "")
+        + "".join(f"\nsaved {path}" for path in rec.get("saved", {}).values())
         + (f"\nwrote {args.out}" if args.out else "")
     )
     if args.out is None:

@@ -261,8 +261,9 @@ def load_grid(path: str | os.PathLike) -> Grid:
     that scores best on the training reward too, see
     :func:`~gym_drex.training.rl.train_policy`), ``ppo_seed_offset`` (0: PPO's seed
     is the cell's seed; N: seed + N, the same fits trained with other PPO seeds), and
-    ``ppo_tries`` (1; K: K PPO runs a cell, one after another, the best-scoring kept,
-    see ``train_policy``; needs ``select_every``).
+    ``ppo_tries`` (1; K: K PPO runs a cell, one after another or ``ppo_workers`` of
+    :func:`run_grid` at once, the best-scoring kept, see ``train_policy``; needs
+    ``select_every``).
 
     Example:
         >>> import tempfile, pathlib
@@ -606,7 +607,10 @@ def run_grid(
     ``workers`` cells run at once; each runs ``ppo_workers`` of its PPO tries
     (``ppo_tries``) at once, so a grid with two tries a cell can use two cores per
     cell (``workers=1, ppo_workers=2`` on two cores: each cell finishes in about the
-    time of one PPO run).
+    time of one PPO run). ``workers`` (None: the core count) is the local pool's size;
+    on Ray without ``address`` it is the CPUs Ray is started with, and each cell asks
+    for ``min(ppo_workers, ppo_tries)`` of them, so ``workers`` CPUs run
+    ``workers // min(ppo_workers, ppo_tries)`` cells at once.
 
     A cell that fails is logged and does not stop the others; their lines are still
     written, and a :class:`RuntimeError` naming the failed cells is raised at the end
@@ -620,6 +624,8 @@ def run_grid(
     from gym_drex.training.rl import check_positive_int
 
     check_positive_int(ppo_workers, "ppo_workers")
+    if workers is not None:
+        check_positive_int(workers, "workers")
     results = Path(results)
     prints = {c.key: grid.fingerprint(c) for c in grid.cells()}
     configs = {c.key: grid.fit_config(c) for c in grid.cells()}

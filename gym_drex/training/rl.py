@@ -29,7 +29,10 @@ from gym_drex.training._mujoco import mujoco_warnings_once
 from gym_drex.training.config import FIT_SEED_STRIDE
 from gym_drex.training.report import library_versions
 
-__all__ = ["ppo_hyperparams", "resolve_target", "Target", "train_policy", "evaluate_policy"]
+__all__ = [
+    "ppo_hyperparams", "resolve_target", "Target", "train_policy", "evaluate_policy",
+    "load_trained_policy", "TrainedPolicy", "policy_paths",
+]  # fmt: skip
 
 
 def _zoo_key(env_id: str) -> str:
@@ -262,7 +265,16 @@ def resolve_target(
     import gym_drex  # noqa: F401  (registers the DREX ids)
 
     name = target.split(":", 1)[-1]
-    spec = gym.spec(name) if ":" not in target else gym.spec(target)
+    try:
+        spec = gym.spec(name) if ":" not in target else gym.spec(target)
+    except gym.error.Error as e:
+        raise ValueError(f"`target` should be a model folder / .onnx file that exists, or a "
+                         f"registered env id. Received {target!r}: no such file, and {e}"
+                         ) from None  # fmt: skip
+    if env is not None:
+        raise ValueError(f"`env` applies to a model folder or .onnx file, whose reward it "
+                         f"puts on that env. Received env={env!r} with the env id "
+                         f"{target!r}")  # fmt: skip
     if spec.entry_point == "gym_drex.registration:make_registered_env":
         base = spec.kwargs["base_env_id"]
         return Target(base, str(spec.kwargs["reward_model"]), name, env_kwargs, registered=True)
@@ -461,6 +473,123 @@ def check_positive_int(value: Any, name: str) -> int:
     return value
 
 
+def policy_paths(save_policy: str | os.PathLike) -> dict[str, Path]:
+    """Where ``train_policy(save_policy=...)`` writes each file.
+
+    The final policy goes to ``save_policy`` (``.zip`` added if it has no suffix, as
+    SB3 does), the kept one (with ``select_every``) beside it as ``<stem>.selected.zip``;
+    where PPO normalised observations, each policy's statistics go to
+    ``<stem>.obs_norm.npz`` / ``<stem>.selected.obs_norm.npz`` (plain arrays, no pickle).
+
+    Example:
+        >>> sorted(p.name for p in policy_paths("runs/hopper").values())
+        ['hopper.obs_norm.npz', 'hopper.selected.obs_norm.npz', 'hopper.selected.zip', 'hopper.zip']
+    """
+    final = Path(save_policy)
+    final = final if final.suffix else final.with_suffix(".zip")
+    stem = final.name[: -len(final.suffix)]
+    return {"final": final, "final_obs_norm": final.with_name(f"{stem}.obs_norm.npz"),
+            "selected": final.with_name(f"{stem}.selected{final.suffix}"),
+            "selected_obs_norm": final.with_name(f"{stem}.selected.obs_norm.npz")}  # fmt: skip
+
+
+def _save_trained(model, normalizer, paths: dict[str, Path], part: str) -> dict[str, str]:
+    """Write ``model`` to ``paths[part]`` and, if it normalises observations, the
+    normaliser's statistics to ``paths[part + "_obs_norm"]``; the paths written."""
+    from gym_drex.demonstrators import save_policy
+
+    out = {part: str(save_policy(model, paths[part]))}
+    if normalizer is not None and normalizer.norm_obs:
+        rms = normalizer.obs_rms
+        stats = {"epsilon": np.float64(normalizer.epsilon),
+                 "clip_obs": np.float64(normalizer.clip_obs)}  # fmt: skip
+        if isinstance(rms, dict):  # Dict observations: one statistic per normalised key
+            for key in normalizer.norm_obs_keys:
+                stats[f"mean/{key}"], stats[f"var/{key}"] = rms[key].mean, rms[key].var
+        else:
+            stats["mean"], stats["var"] = rms.mean, rms.var
+        with atomic_write(paths[part + "_obs_norm"], "wb") as f:
+            np.savez(f, **stats)
+        out[part + "_obs_norm"] = str(paths[part + "_obs_norm"])
+    return out
+
+
+@dataclass
+class TrainedPolicy:
+    """A PPO policy saved by ``gym-drex train --save-policy``, with the observation
+    statistics it was trained with; ``predict`` normalises as training did.
+
+    Example:
+        >>> policy = load_trained_policy("runs/hopper.zip")  # doctest: +SKIP
+        >>> action, _ = policy.predict(obs, deterministic=True)  # doctest: +SKIP
+    """
+
+    model: Any
+    obs_stats: dict[str, np.ndarray] | None = None
+
+    def normalize_obs(self, obs):
+        """``obs`` as the policy saw it in training (SB3's VecNormalize formula).
+
+        Example:
+            >>> TrainedPolicy(None).normalize_obs(1.5)
+            1.5
+        """
+        st = self.obs_stats
+        if st is None:
+            return obs
+        eps, clip = float(st["epsilon"]), float(st["clip_obs"])
+
+        def norm(x, mean, var):
+            return np.clip((x - mean) / np.sqrt(var + eps), -clip, clip).astype(np.float32)
+
+        if "mean" in st:
+            return norm(obs, st["mean"], st["var"])
+        out = dict(obs)
+        for name in st:
+            if name.startswith("mean/"):
+                key = name[len("mean/"):]
+                out[key] = norm(obs[key], st[name], st[f"var/{key}"])
+        return out
+
+    def predict(self, obs, deterministic: bool = True):
+        """SB3's ``predict`` on the normalised ``obs``: ``(action, state)``.
+
+        Example:
+            >>> action, _ = policy.predict(obs)  # doctest: +SKIP
+        """
+        return self.model.predict(self.normalize_obs(obs), deterministic=deterministic)
+
+
+def load_trained_policy(path: str | os.PathLike) -> TrainedPolicy:
+    """Load a policy written by ``train_policy(save_policy=path)`` (or its
+    ``.selected`` sibling) with its observation statistics, if PPO normalised them.
+
+    The statistics are read with ``allow_pickle=False``; the policy zip is SB3's format,
+    which runs cloudpickle on parts of it, so load only files you trust.
+
+    Example:
+        >>> policy = load_trained_policy("runs/hopper.zip")  # doctest: +SKIP
+        >>> evaluate_policy(policy, None, "Hopper-v5", episodes=10, seed=10_000)  # doctest: +SKIP
+    """
+    from gym_drex.demonstrators import load_policy
+
+    final = Path(path)
+    final = final if final.suffix or final.exists() else final.with_suffix(".zip")
+    model = load_policy(final, algo="ppo")
+    stem = final.name[: -len(final.suffix)] if final.suffix else final.name
+    stats_path = final.with_name(f"{stem}.obs_norm.npz")
+    stats = None
+    if stats_path.exists():
+        with np.load(stats_path, allow_pickle=False) as z:
+            stats = {k: z[k] for k in z.files}
+        missing = {"epsilon", "clip_obs"} - set(stats)
+        if missing or not any(k == "mean" or k.startswith("mean/") for k in stats):
+            raise ValueError(f"`path`'s observation statistics {str(stats_path)!r} should "
+                             f"hold epsilon, clip_obs and mean/var arrays. Found "
+                             f"{sorted(stats)}")  # fmt: skip
+    return TrainedPolicy(model, stats)
+
+
 @mujoco_warnings_once()
 def train_policy(
     target: Target,
@@ -501,28 +630,38 @@ def train_policy(
     and evaluation seeded from ``seed``), so the first run is the one ``ppo_tries=1``
     makes. The true returns of every run are in ``ppo_tries["tried"]`` for the
     record; they are computed after the choice and never read by it. ``times_s``
-    sums the runs; ``workers`` runs that many at once, each in its own process
-    (which imports ``env_modules`` first, for envs registered by a module).
+    sums the runs; ``workers`` runs that many at once (at most ``ppo_tries``), each in
+    its own process (which imports ``env_modules`` first, for envs registered by a
+    module; ids registered in this process by other means are not seen there).
+
+    ``save_policy`` writes the final policy there, the kept one beside it, and the
+    observation statistics of each where PPO normalised them (see :func:`policy_paths`;
+    :func:`load_trained_policy` reads them back); the record's ``saved`` lists the files.
+    With ``ppo_tries`` they are the kept run's.
 
     Returns the JSON record (also written atomically to ``out`` when given): config,
-    PPO settings and their source, true and learned returns, timings, versions.
+    PPO settings and their source, true and learned returns, timings, versions. With
+    ``ppo_tries``, ``seed`` is the base seed, and ``eval``, ``ppo`` and ``steps_per_s``
+    are the kept run's (its seed is ``ppo_tries["kept_seed"]``).
 
     Example:
         >>> rec = train_policy(resolve_target("Pendulum-v1"), timesteps=256)  # doctest: +SKIP
         >>> sorted(rec)[:3]  # doctest: +SKIP
-        ['env_id', 'eval', 'ppo']
+        ['env_id', 'env_kwargs', 'eval']
     """
-    if timesteps < 1:
-        raise ValueError(f"`timesteps` should be a positive integer. Received {timesteps}")
-    if eval_episodes < 1:
-        raise ValueError(f"`eval_episodes` should be at least 1. Received {eval_episodes}")
-    if select_every is not None and not (isinstance(select_every, int) and select_every >= 1):
-        raise ValueError(f"`select_every` should be a positive number of steps or None. "
-                         f"Received {select_every!r}")  # fmt: skip
-    if not (isinstance(select_episodes, int) and select_episodes >= 1):
-        raise ValueError(f"`select_episodes` should be at least 1. Received {select_episodes!r}")
+    if not isinstance(target, Target):
+        raise TypeError(f"`target` should be a Target, e.g. resolve_target({target!r}). "
+                        f"Received {type(target).__name__} {target!r}")  # fmt: skip
+    check_positive_int(timesteps, "timesteps")
+    check_positive_int(eval_episodes, "eval_episodes")
+    if select_every is not None:
+        check_positive_int(select_every, "select_every")
+    check_positive_int(select_episodes, "select_episodes")
     check_positive_int(ppo_tries, "ppo_tries")
     check_positive_int(workers, "workers")
+    if isinstance(env_modules, str):
+        raise TypeError(f"`env_modules` should be a list of module names. Received the "
+                        f"string {env_modules!r}; pass [{env_modules!r}]")  # fmt: skip
     if ppo_tries > 1 and select_every is None:
         raise ValueError(f"`ppo_tries` = {ppo_tries} needs `select_every`: the runs are "
                          f"compared by their selection scores. Received None")  # fmt: skip
@@ -534,7 +673,8 @@ def train_policy(
     if ppo_tries == 1:
         record = _train_run(seed=seed, progress=progress, save_policy=save_policy, **run)
     else:
-        record = _train_tries(run, seed, ppo_tries, workers, tuple(env_modules), save_policy)
+        record = _train_tries(run, seed, ppo_tries, workers, tuple(env_modules), save_policy,
+                              progress)
     if out is not None:
         with atomic_write(out, "w") as f:
             json.dump(record, f, indent=2)
@@ -543,19 +683,25 @@ def train_policy(
 
 
 def _train_tries(run: dict[str, Any], seed: int, k: int, workers: int,
-                 env_modules: tuple[str, ...], save_policy) -> dict[str, Any]:  # fmt: skip
+                 env_modules: tuple[str, ...], save_policy,
+                 progress: bool) -> dict[str, Any]:  # fmt: skip
     """``k`` PPO runs (see :func:`train_policy`'s ``ppo_tries``); the record of the one
     whose kept policy scores best on the training reward."""
-    import shutil
     import tempfile
 
     seeds = [seed + PPO_SEED_STRIDE * i for i in range(k)]
-    with tempfile.TemporaryDirectory(prefix="gym-drex-ppo-tries-") as tmp:
-        saves = [None if save_policy is None else str(Path(tmp) / f"try{i}.zip")
-                 for i in range(k)]  # fmt: skip
+    dest = None if save_policy is None else policy_paths(save_policy)
+    # Each run saves into a temporary folder beside the destination, so the kept
+    # run's files are renamed into place (atomic on one file system) and the others go.
+    tmp_parent = None if dest is None else dest["final"].parent
+    if tmp_parent is not None:
+        tmp_parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=".gym-drex-ppo-tries-", dir=tmp_parent) as tmp:
+        saves = [None if dest is None else str(Path(tmp) / f"try{i}.zip") for i in range(k)]
         pairs = list(zip(seeds, saves, strict=True))
         if workers == 1:
-            records = [_train_run(seed=s, save_policy=p, **run) for s, p in pairs]
+            records = [_train_run(seed=s, save_policy=p, progress=progress, **run)
+                       for s, p in pairs]  # fmt: skip
         else:
             import concurrent.futures as cf
             import multiprocessing as mp
@@ -568,11 +714,11 @@ def _train_tries(run: dict[str, Any], seed: int, k: int, workers: int,
                 records = [f.result() for f in futures]
         scores = [r["selection"]["best_mean"] for r in records]
         kept = max(range(k), key=lambda i: (scores[i], -i))  # ties keep the earlier run
-        if save_policy is not None:  # where SB3 would have saved it: ".zip" added if no suffix
-            dest = Path(save_policy)
-            dest = dest if dest.suffix else dest.with_suffix(".zip")
-            shutil.move(saves[kept], dest)  # the temporary folder may be on another device
-    record = dict(records[kept])
+        record = dict(records[kept])
+        if dest is not None:
+            for key, f in records[kept]["saved"].items():
+                os.replace(f, dest[key])
+            record["saved"] = {key: str(dest[key]) for key in records[kept]["saved"]}
     record["seed"] = seed
     record["times_s"] = {key: round(sum(r["times_s"][key] for r in records), 2)
                          for key in record["times_s"]}  # fmt: skip
@@ -642,14 +788,18 @@ def _train_run(
     ev = evaluate_policy(model, normalizer, target.base_env_id, episodes=eval_episodes,
                          seed=10_000 + score_seed, reward_model=target.reward_model)  # fmt: skip
     t_eval = time.perf_counter() - t1
-    if save_policy is not None:
-        model.save(str(save_policy))
+    paths = None if save_policy is None else policy_paths(save_policy)
+    saved: dict[str, str] = {}
+    if paths is not None:
+        saved.update(_save_trained(model, normalizer, paths, "final"))
     selected = None
     if keep is not None:
         keep.restore_best()
         selected = evaluate_policy(model, normalizer, target.base_env_id,
                                    episodes=eval_episodes, seed=10_000 + score_seed,
                                    reward_model=target.reward_model)  # fmt: skip
+        if paths is not None:
+            saved.update(_save_trained(model, normalizer, paths, "selected"))
     venv.close()
     return {
         "kind": "train",
@@ -669,4 +819,5 @@ def _train_run(
         "steps_per_s": round(timesteps / t_train, 1),
         "versions": library_versions("stable_baselines3"),
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},
+        **({"saved": saved} if saved else {}),
     }
