@@ -4,6 +4,7 @@ import dataclasses
 import json
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import gymnasium as gym
@@ -551,9 +552,13 @@ def test_lifted_offset_without_noisier_steps_before_termination_falls_back():
     warned, as with "absorbing" (not a NaN constant)."""
     reward, bank, rollouts = _offset_case(after_value=0.1)
     rollouts[1] = dataclasses.replace(rollouts[1], ended=0)
-    with pytest.warns(UserWarning, match="using offset='floor'"):
-        info = pipeline._offset(reward, bank, "tanh", "lifted", rollouts, start=0.0)
-    assert info["rule"] == "floor" and info["value"] == 1.0
+    for rule in ("lifted", "absorbing"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)  # no mean of an empty slice
+            with pytest.warns(UserWarning, match=f"`offset` '{rule}': the noisier half of "
+                                                 "the rollouts ends before any step"):  # fmt: skip
+                info = pipeline._offset(reward, bank, "tanh", rule, rollouts, start=0.0)
+        assert info == {"rule": "floor", "value": 1.0}
 
 
 def test_start_score_is_the_lower_of_the_reset_pose_and_zero_actions():

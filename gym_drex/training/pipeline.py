@@ -651,9 +651,17 @@ def _offset(
             value = -float(_raw_reward(reward, bank, after).mean())
             noisier = (bank.levels >= np.median(bank.levels[: len(rollouts)]))[:, None]
             pre = _raw_reward(reward, bank, real & ~after & noisier)
+            if not pre.size:  # nothing to check the guard on (and, for "lifted", to lift by)
+                warnings.warn(
+                    f"`offset` {rule!r}: the noisier half of the rollouts ends before any "
+                    f"step, so whether ending an episode pays cannot be checked: using "
+                    f"offset='floor'",
+                    stacklevel=3,
+                )
+                return {"rule": "floor", "value": _floor(reward, bank, output, real)}
             before = float(pre.mean()) + value
             info = {"noisier_half_before_termination": before}
-            if rule == "lifted" and pre.size:  # else no figure to lift by: as absorbing
+            if rule == "lifted":
                 floor = _floor(reward, bank, output, real)
                 return _lifted(value, before, pre, start, floor)
             if before > 0:
