@@ -745,7 +745,8 @@ def _init_try_worker(modules: tuple[str, ...], parent: int) -> None:
 
     _init_local_worker(parent)  # one torch thread; a killed parent leaves no run going
     # The parent made the same envs before the pool (the evaluation check) and showed
-    # MuJoCo's warnings once; each worker would show them again.
+    # MuJoCo's warnings once; each worker would show them again. This hides a
+    # MuJoCo warning raised only during training too: workers=1 shows those.
     warnings.simplefilter("ignore", MujocoWarning)
     for name in modules:
         importlib.import_module(name)
