@@ -296,6 +296,13 @@ def test_saved_policies_replay_their_evaluations(pendulum_model, tmp_path):
         assert policy.obs_stats is not None and policy.obs_stats["mean"].shape == (3,)
         assert evaluate_policy(policy, None, "Pendulum-v1", episodes=2, seed=10_001,
                                reward_model=str(pendulum_model)) == ev  # fmt: skip
+    # The zoo's Pendulum settings do not normalise: saved over the same path, such a
+    # run leaves no older statistics for its policy to be paired with.
+    again = train_policy(resolve_target(str(pendulum_model)), timesteps=64, eval_episodes=1,
+                         save_policy=tmp_path / "pol.zip")  # fmt: skip
+    assert again["saved"] == {"final": str(tmp_path / "pol.zip")}
+    assert not (tmp_path / "pol.obs_norm.npz").exists()
+    assert load_trained_policy(tmp_path / "pol").obs_stats is None
     # Statistics without their arrays are refused, naming the file.
     import numpy as np
 

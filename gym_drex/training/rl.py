@@ -511,6 +511,8 @@ def _save_trained(model, normalizer, paths: dict[str, Path], part: str) -> dict[
         with atomic_write(paths[part + "_obs_norm"], "wb") as f:
             np.savez(f, **stats)
         out[part + "_obs_norm"] = str(paths[part + "_obs_norm"])
+    else:  # load_trained_policy would pair an older run's statistics with this policy
+        paths[part + "_obs_norm"].unlink(missing_ok=True)
     return out
 
 
@@ -718,6 +720,9 @@ def _train_tries(run: dict[str, Any], seed: int, k: int, workers: int,
         if dest is not None:
             for key, f in records[kept]["saved"].items():
                 os.replace(f, dest[key])
+            for key in ("final_obs_norm", "selected_obs_norm"):  # an older run's statistics
+                if key not in records[kept]["saved"]:
+                    dest[key].unlink(missing_ok=True)
             record["saved"] = {key: str(dest[key]) for key in records[kept]["saved"]}
     record["seed"] = seed
     record["times_s"] = {key: round(sum(r["times_s"][key] for r in records), 2)
