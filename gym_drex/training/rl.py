@@ -578,8 +578,7 @@ def load_trained_policy(path: str | os.PathLike) -> TrainedPolicy:
     final = Path(path)
     final = final if final.suffix or final.exists() else final.with_suffix(".zip")
     model = load_policy(final, algo="ppo")
-    stem = final.name[: -len(final.suffix)] if final.suffix else final.name
-    stats_path = final.with_name(f"{stem}.obs_norm.npz")
+    stats_path = policy_paths(final)["final_obs_norm"]  # <stem>.obs_norm.npz beside it
     stats = None
     if stats_path.exists():
         with np.load(stats_path, allow_pickle=False) as z:
