@@ -368,6 +368,14 @@ class AffineTanh:
         terms: the number of terms ``j`` (1 for a single linear net with a tanh).
         bounded: whether every term has a tanh and ``sum_j |u_j| + |t| < 1e38``, so a
             reward is finite unless an input is NaN (or infinite where a weight is 0).
+
+    Example:
+        >>> f = AffineTanh(np.array([[1.0], [2.0]]), np.array([0.0]), np.array([True]),
+        ...                np.array([1.0]), 1.0, obs_dim=2)
+        >>> round(f.one(np.array([0.5, 0.0])), 6) == round(1 + math.tanh(0.5), 6)
+        True
+        >>> f.batch(np.zeros((3, 2))).tolist()
+        [1.0, 1.0, 1.0]
     """
 
     def __init__(self, A: np.ndarray, c: np.ndarray, g: np.ndarray, u: np.ndarray, t: float,

@@ -27,10 +27,38 @@ _ENTRY_POINT = "gym_drex.registration:make_registered_env"
 _VECTOR_ENTRY_POINT = "gym_drex.registration:make_registered_vector_env"
 
 
-def _base_max_episode_steps(env_id: str) -> int | None:
-    """The base env's registered time limit, without importing any namespace module."""
-    spec = gym.registry.get(env_id)
+def _base_max_episode_steps(env_id: str, *, load: bool = False) -> int | None:
+    """The base env's registered time limit (``module:EnvId`` ids too).
+
+    With ``load`` false, no module is imported: a ``module:EnvId`` whose module is not
+    imported yet gives None. With ``load``, the module is imported first.
+    """
+    module, _, name = env_id.rpartition(":")
+    if module and load:
+        import importlib
+
+        importlib.import_module(module)
+    spec = gym.registry.get(name)
     return None if spec is None else spec.max_episode_steps
+
+
+def _entry_max_episode_steps(entry: Any) -> int | None:
+    """The time limit a DREX spec carries: the base env's registered one.
+
+    Looked up in the registry when the base env is registered in this process, else
+    read from the card's ``max_episode_steps`` (written by ``fit`` so that a
+    ``module:EnvId`` base needs no import at ``import gym_drex``), else, for an older
+    card, looked up after importing the base env's module.
+    """
+    limit = _base_max_episode_steps(entry.env_id)
+    if limit is None and entry.env_id.split(":")[-1] not in gym.registry:
+        limit = entry.card.get("max_episode_steps")
+        if limit is None and ":" in entry.env_id:
+            try:
+                limit = _base_max_episode_steps(entry.env_id, load=True)
+            except ImportError:  # the base env cannot be made either; gym.make says so
+                limit = None
+    return limit
 
 
 def make_env(
@@ -89,7 +117,7 @@ def make_registered_env(*, base_env_id: str, reward_model: Any, **env_kwargs: An
         >>> type(env).__name__
         'LearnedRewardWrapper'
     """
-    if _base_max_episode_steps(base_env_id) is not None:
+    if _base_max_episode_steps(base_env_id, load=True) is not None:
         env_kwargs.setdefault("max_episode_steps", -1)  # the outer make adds the limit
     env_kwargs.setdefault("disable_env_checker", True)  # the outer make checks the result
     env = make_env(base_env_id, reward_model, **env_kwargs)
@@ -107,22 +135,27 @@ def make_registered_vector_env(
     num_envs: int,
     base_env_id: str,
     reward_model: Any,
-    vectorization_mode: str = "sync",
-    vector_kwargs: dict[str, Any] | None = None,
+    base_vectorization_mode: str = "sync",
+    base_vector_kwargs: dict[str, Any] | None = None,
     **env_kwargs: Any,
 ) -> gym.vector.VectorEnv:
     """Vector entry point of the ``DREX-*`` ids: ``gym.make_vec(id, num_envs)``.
 
-    Builds ``gym.make_vec(base_env_id, num_envs, vectorization_mode, vector_kwargs)``
-    and wraps it in one :class:`~gym_drex.wrappers.LearnedRewardVectorWrapper`, so each
-    step makes one batched inference call.
+    Builds ``gym.make_vec(base_env_id, num_envs, base_vectorization_mode,
+    base_vector_kwargs)`` and wraps it in one
+    :class:`~gym_drex.wrappers.LearnedRewardVectorWrapper`, so each step makes one
+    batched inference call. Gymnasium hands a vector entry point only ``kwargs``
+    (``gym.make_vec`` refuses its own ``vector_kwargs`` here, and its
+    ``vectorization_mode`` bypasses the entry point), hence the ``base_`` names:
+    ``gym.make_vec(id, 8, base_vectorization_mode="async",
+    base_vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP})``.
 
     Args:
         num_envs: number of sub-envs.
         base_env_id: the base Gymnasium id.
         reward_model: a ``.onnx`` file, a model folder or a loaded RewardModel.
-        vectorization_mode: ``"sync"`` or ``"async"``.
-        vector_kwargs: for the vector env, e.g. ``{"autoreset_mode": ...}``.
+        base_vectorization_mode: ``"sync"`` or ``"async"``, for the base envs.
+        base_vector_kwargs: for the base vector env, e.g. ``{"autoreset_mode": ...}``.
         **env_kwargs: for each sub-env (``max_episode_steps`` included).
 
     Example:
@@ -137,15 +170,20 @@ def make_registered_vector_env(
     """
     from gym_drex.wrappers import LearnedRewardVectorWrapper
 
-    if vectorization_mode not in ("sync", "async"):
+    if base_vectorization_mode not in ("sync", "async"):
         raise ValueError(
-            f"`vectorization_mode` should be 'sync' or 'async'. Received {vectorization_mode!r}"
+            f"`base_vectorization_mode` should be 'sync' or 'async'. "
+            f"Received {base_vectorization_mode!r}"
+        )
+    if base_vector_kwargs is not None and not isinstance(base_vector_kwargs, dict):
+        raise TypeError(
+            f"`base_vector_kwargs` should be a dict. Received {type(base_vector_kwargs).__name__}"
         )
     envs = gym.make_vec(
         base_env_id,
         num_envs=num_envs,
-        vectorization_mode=vectorization_mode,
-        vector_kwargs=vector_kwargs,
+        vectorization_mode=base_vectorization_mode,
+        vector_kwargs=base_vector_kwargs,
         **env_kwargs,
     )
     try:
@@ -180,6 +218,10 @@ def register_models(dirs: list[str | os.PathLike] | None = None) -> list[str]:
 
     from gym_drex import store
 
+    if isinstance(dirs, (str, os.PathLike)):
+        raise TypeError(
+            f"`dirs` should be a list of model folders. Received one path: {str(dirs)!r}"
+        )
     if dirs is None:
         entries = store.find_models()
     else:
@@ -205,16 +247,22 @@ def register_models(dirs: list[str | os.PathLike] | None = None) -> list[str]:
                 )
                 continue
             del gym.registry[entry.id]
-        gym.register(
-            id=entry.id,
-            entry_point=_ENTRY_POINT,
-            vector_entry_point=_VECTOR_ENTRY_POINT,
-            max_episode_steps=_base_max_episode_steps(entry.env_id),
-            kwargs={
-                "base_env_id": entry.env_id,
-                "reward_model": str(entry.path),
-                **entry.env_kwargs,
-            },
-        )
+        try:
+            gym.register(
+                id=entry.id,
+                entry_point=_ENTRY_POINT,
+                vector_entry_point=_VECTOR_ENTRY_POINT,
+                max_episode_steps=_entry_max_episode_steps(entry),
+                kwargs={
+                    "base_env_id": entry.env_id,
+                    "reward_model": str(entry.path),
+                    **entry.env_kwargs,
+                },
+            )
+        except gym.error.Error as e:  # one bad card must not break `import gym_drex`
+            warnings.warn(
+                f"Model {str(entry.path)!r} is not registered: {e}", stacklevel=2
+            )
+            continue
         ids.append(entry.id)
     return ids

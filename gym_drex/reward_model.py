@@ -210,6 +210,11 @@ class RewardModel:
                 ``backend``, or ``"numpy"`` for a graph it cannot compute.
         """
         backend = _backend_choice(backend)
+        if not isinstance(path, (str, os.PathLike)):
+            raise TypeError(
+                f"`path` should be a .onnx file or a model folder (str or path). "
+                f"Received {type(path).__name__}"
+            )
         path = Path(path).expanduser()
         if not path.exists():
             raise FileNotFoundError(
@@ -220,8 +225,10 @@ class RewardModel:
             onnx_path = path / MODEL_FILENAME
             if not onnx_path.is_file():
                 found = sorted(p.name for p in path.iterdir())
+                more = f" and {len(found) - 10} more" if len(found) > 10 else ""
                 raise FileNotFoundError(
-                    f"Model folder {str(path)!r} should hold {MODEL_FILENAME}. Found {found}"
+                    f"Model folder {str(path)!r} should hold {MODEL_FILENAME}. "
+                    f"Found {found[:10]}{more}"
                 )
             card = _read_card(path / CARD_FILENAME, onnx_path)
         else:
@@ -330,7 +337,7 @@ class RewardModel:
         Raises:
             ValueError: for a wrong shape, a missing ``act``, or a NaN/inf reward.
         """
-        obs = np.asarray(obs)
+        obs = _real_array(obs, "obs")
         if obs.ndim != 2 or obs.shape[1] != self.obs_dim:
             hint = " (use reward_one for a single observation)" if obs.ndim == 1 else ""
             raise ValueError(
@@ -343,7 +350,7 @@ class RewardModel:
                     f"`act` should be given: reward model {str(self.path)!r} uses actions "
                     f"(act_dim {self.act_dim}). Received None"
                 )
-            act = np.asarray(act)
+            act = _real_array(act, "act")
             if act.ndim != 2 or act.shape != (n, self.act_dim):
                 raise ValueError(
                     f"`act` should have shape ({n}, {self.act_dim}) to match `obs`. "
@@ -434,24 +441,24 @@ class RewardModel:
                     with np.errstate(over="ignore"):
                         self._raise_nonfinite(np.array([0]), np.array([value], np.float32))
                 return value
-        try:
-            self._obs1[0] = obs
-        except (ValueError, TypeError):
-            raise ValueError(
-                f"`obs` should have shape ({self.obs_dim},). Received {np.shape(obs)}"
-            ) from None
+        # Checked here, off the fast path: assignment alone would broadcast a scalar or a
+        # (1, obs_dim) array into the row, and turn None into NaN.
+        obs = _real_array(obs, "obs")
+        if obs.shape != (self.obs_dim,):
+            raise ValueError(f"`obs` should have shape ({self.obs_dim},). Received {obs.shape}")
+        self._obs1[0] = obs
         if self._act_name is not None:
             if act is None:
                 raise ValueError(
                     f"`act` should be given: reward model {str(self.path)!r} uses actions "
                     f"(act_dim {self.act_dim}). Received None"
                 )
-            try:
-                self._act1[0] = act
-            except (ValueError, TypeError):
+            act = _real_array(act, "act")
+            if act.shape != (self.act_dim,):
                 raise ValueError(
-                    f"`act` should have shape ({self.act_dim},). Received {np.shape(act)}"
-                ) from None
+                    f"`act` should have shape ({self.act_dim},). Received {act.shape}"
+                )
+            self._act1[0] = act
         if self._bound is not None:
             self._bound()
             value = float(self._out1.flat[0])
@@ -549,7 +556,8 @@ class RewardModel:
     def __reduce__(self) -> tuple:
         # A session cannot be pickled; rebuild from the file (multiprocessing only;
         # gym-drex never stores models as pickles).
-        return (_load_again, (type(self), str(self.path), self._backend_request))
+        # absolute, so a worker started in another folder finds the file
+        return (_load_again, (type(self), str(self.path.absolute()), self._backend_request))
 
     def __repr__(self) -> str:
         return (
@@ -573,6 +581,22 @@ def _backend_choice(backend: str | None) -> str:
     if backend not in BACKENDS:
         raise ValueError(f"`backend` should be one of {BACKENDS} or None. Received {backend!r}")
     return backend
+
+
+def _real_array(x: Any, name: str) -> np.ndarray:
+    """``x`` as an array of booleans, integers or floats; ValueError naming ``name``."""
+    try:
+        arr = np.asarray(x)
+    except (ValueError, TypeError) as e:  # ragged lists
+        raise ValueError(
+            f"`{name}` should be a real-valued array. Received {x!r:.80}: {e}"
+        ) from None
+    if arr.dtype.kind not in "biuf":
+        raise ValueError(
+            f"`{name}` should be a real-valued array (bool, int or float). Received dtype "
+            f"{arr.dtype}" + (f": {x!r:.80}" if arr.dtype.kind == "O" else "")
+        )
+    return arr
 
 
 def _as_float(x: np.ndarray) -> np.ndarray:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
 import warnings
 from dataclasses import dataclass, field
@@ -51,8 +52,8 @@ def home_dir() -> Path:
         >>> del os.environ["GYM_DREX_HOME"]
     """
     env = os.environ.get("GYM_DREX_HOME")
-    if env:
-        return Path(env).expanduser()
+    if env:  # absolute: registered ids record model paths that must not depend on cwd
+        return Path(env).expanduser().absolute()
     import platformdirs
 
     return Path(platformdirs.user_data_dir("gym-drex", appauthor=False))
@@ -112,40 +113,70 @@ class ModelEntry:
 
     @property
     def model_path(self) -> Path:
-        """Path of the folder's ``model.onnx``."""
+        """Path of the folder's ``model.onnx``.
+
+        Example:
+            >>> ModelEntry("DREX-X-v0", "X-v0", {}, Path("m"), "user", {}).model_path
+            PosixPath('m/model.onnx')
+        """
         return self.path / MODEL_FILENAME
 
     @property
     def correlation(self) -> float | None:
-        """Held-out correlation of learned vs true return (``metrics.pearson``), if any."""
+        """Held-out correlation of learned vs true return (``metrics.pearson``), if any.
+
+        Example:
+            >>> card = {"metrics": {"pearson": 0.97}}
+            >>> ModelEntry("DREX-X-v0", "X-v0", {}, Path("m"), "user", card).correlation
+            0.97
+        """
         metrics = self.card.get("metrics") or {}
         value = metrics.get("pearson", metrics.get("spearman"))
         return float(value) if isinstance(value, (int, float)) else None
 
     @property
     def size(self) -> int:
-        """Bytes of all files in the folder."""
+        """Bytes of all files in the folder.
+
+        Example:
+            >>> import tempfile
+            >>> d = Path(tempfile.mkdtemp())
+            >>> _ = (d / "model.onnx").write_bytes(b"1234")
+            >>> ModelEntry("DREX-X-v0", "X-v0", {}, d, "user", {}).size
+            4
+        """
         return sum(p.stat().st_size for p in self.path.rglob("*") if p.is_file())
 
 
+def _parse_card(folder: Path, source: str) -> ModelEntry:
+    """The entry of a folder holding model.onnx and card.json; ValueError if unusable."""
+    card_path = folder / CARD_FILENAME
+    card = json.loads(card_path.read_text(encoding="utf-8"))
+    if not isinstance(card, dict):
+        raise ValueError(f"should hold a JSON object. Received {type(card).__name__}")
+    for key in ("id", "env_id"):
+        if not isinstance(card.get(key), str) or not card[key]:
+            raise ValueError(f"should have a non-empty string `{key}`. Received {card.get(key)!r}")
+    _check_id(card["id"], "`id`")
+    env_kwargs = card.get("env_kwargs") or {}
+    if not isinstance(env_kwargs, dict):
+        raise ValueError(f"`env_kwargs` should be a JSON object. Received {env_kwargs!r}")
+    limit = card.get("max_episode_steps")
+    if limit is not None and (type(limit) is not int or limit <= 0):
+        raise ValueError(f"`max_episode_steps` should be a positive integer. Received {limit!r}")
+    return ModelEntry(card["id"], card["env_id"], dict(env_kwargs), folder, source, card)
+
+
 def _read_entry(folder: Path, source: str) -> ModelEntry | None:
+    """``_parse_card``, or None with a warning naming the folder if the card is unusable."""
     card_path = folder / CARD_FILENAME
     if not card_path.is_file() or not (folder / MODEL_FILENAME).is_file():
         return None
     try:
-        card = json.loads(card_path.read_text(encoding="utf-8"))
-        if not isinstance(card, dict):
-            raise ValueError(f"should hold a JSON object. Received {type(card).__name__}")
-        for key in ("id", "env_id"):
-            if not isinstance(card.get(key), str) or not card[key]:
-                raise ValueError(f"should have a non-empty string `{key}`")
-        env_kwargs = card.get("env_kwargs") or {}
-        if not isinstance(env_kwargs, dict):
-            raise ValueError("`env_kwargs` should be a JSON object")
+        return _parse_card(folder, source)
     except (OSError, ValueError) as e:
         warnings.warn(f"Skipping model folder {str(folder)!r}: {card_path.name} {e}", stacklevel=3)
         return None
-    return ModelEntry(card["id"], card["env_id"], dict(env_kwargs), folder, source, card)
 
 
 def find_models(source: str | None = None) -> list[ModelEntry]:
@@ -203,7 +234,16 @@ def sha256_file(path: str | os.PathLike) -> str:
 
 
 class ModelNotFound(KeyError):
-    """No model in the store has the id asked for."""
+    """No model in the store has the id asked for (a KeyError, so ``except KeyError``
+    catches it too).
+
+    Example:
+        >>> try:
+        ...     get_model("DREX-NoSuchThing-v0")
+        ... except KeyError as e:
+        ...     print(type(e).__name__)
+        ModelNotFound
+    """
 
     def __str__(self) -> str:  # KeyError would quote the message
         return str(self.args[0]) if self.args else ""
@@ -223,6 +263,8 @@ def get_model(model_id: str) -> ModelEntry:
     """
     import difflib
 
+    if not isinstance(model_id, str):
+        raise TypeError(f"`model_id` should be a str. Received {type(model_id).__name__}")
     entries = find_models()
     for entry in reversed(entries):  # user models come last and win
         if entry.id == model_id:
@@ -257,17 +299,35 @@ def _extract(archive: Path, dest: Path) -> None:
     import zipfile
 
     name = archive.name.lower()
-    if name.endswith(".zip"):
-        with zipfile.ZipFile(archive) as zf:
-            for info in zf.infolist():
-                _check_member(info.filename, archive)
-                if (info.external_attr >> 16) & 0o170000 == 0o120000:
-                    raise ValueError(
-                        f"Archive {str(archive)!r} should hold only files and folders. "
-                        f"Member {info.filename!r} is a symbolic link"
-                    )
-            zf.extractall(dest)
-        return
+    try:
+        if name.endswith(".zip"):
+            _extract_zip(archive, dest)
+        else:
+            _extract_tar(archive, dest)
+    except (zipfile.BadZipFile, tarfile.TarError, EOFError) as e:
+        kind = "zip" if name.endswith(".zip") else "tar"
+        raise ValueError(
+            f"`source` {str(archive)!r} should be a readable {kind} archive: {e}"
+        ) from None
+
+
+def _extract_zip(archive: Path, dest: Path) -> None:
+    import zipfile
+
+    with zipfile.ZipFile(archive) as zf:
+        for info in zf.infolist():
+            _check_member(info.filename, archive)
+            if (info.external_attr >> 16) & 0o170000 == 0o120000:
+                raise ValueError(
+                    f"Archive {str(archive)!r} should hold only files and folders. "
+                    f"Member {info.filename!r} is a symbolic link"
+                )
+        zf.extractall(dest)
+
+
+def _extract_tar(archive: Path, dest: Path) -> None:
+    import tarfile
+
     with tarfile.open(archive) as tf:
         members = tf.getmembers()
         for m in members:
@@ -302,14 +362,16 @@ def _model_root(folder: Path, source: Path) -> Path:
     )
 
 
-def _card_for_bare_onnx(onnx_path: Path, env_id: str | None, model_id: str | None) -> dict:
+def _card_for_bare_onnx(
+    onnx_path: Path, env_id: str | None, model_id: str | None, source: Path
+) -> dict:
     from gym_drex.reward_model import RewardModel
 
     model = RewardModel.load(onnx_path)
     env_id = env_id or model.env_id
     if not env_id:
         raise ValueError(
-            f"`--env` should name the Gymnasium env of {str(onnx_path)!r}: the file records "
+            f"`env_id` (--env) should name the env of {str(source)!r}: the file records "
             f"none. Received None"
         )
     model_id = model_id or model.id or _default_id(env_id)
@@ -320,6 +382,7 @@ def _card_for_bare_onnx(onnx_path: Path, env_id: str | None, model_id: str | Non
         "id": model_id,
         "env_id": env_id,
         "env_kwargs": model.env_kwargs,
+        "max_episode_steps": _registered_limit(env_id),
         "obs_space": model.obs_space,
         "act_space": model.act_space,
         "uses_action": model.uses_action,
@@ -330,6 +393,16 @@ def _card_for_bare_onnx(onnx_path: Path, env_id: str | None, model_id: str | Non
         "gym_drex_version": model.metadata.get("gym_drex.version", __version__),
         "installed_from": onnx_path.name,
     }
+
+
+def _registered_limit(env_id: str) -> int | None:
+    """The registered time limit of ``env_id``, importing its module; None if unknown."""
+    from gym_drex.registration import _base_max_episode_steps
+
+    try:
+        return _base_max_episode_steps(env_id, load=True)
+    except ImportError:
+        return None
 
 
 def _default_id(env_id: str) -> str:
@@ -346,12 +419,12 @@ def _check_id(model_id: Any, what: str) -> None:
 
     try:
         ns, _, version = parse_env_id(model_id) if isinstance(model_id, str) else (1, 0, None)
-    except gym.error.Error as e:
-        raise ValueError(f"{what} should be a Gymnasium id: {e}") from None
-    if not model_id or ns is not None or version is None:
+    except gym.error.Error:
+        ns, version = None, None
+    if not model_id or ns is not None or version is None or not re.fullmatch(r"[\w.-]+", model_id):
         raise ValueError(
-            f"{what} should look like 'DREX-<Env>-v<k>', with a version and no namespace. "
-            f"Received {model_id!r}"
+            f"{what} should look like 'DREX-<Env>-v<k>': letters, digits, '_', '.' and '-', "
+            f"with a version and no namespace. Received {model_id!r}"
         )
 
 
@@ -367,11 +440,11 @@ def _verify(folder: Path, source: Path) -> dict:
             f"`source` {str(source)!r} should hold {CARD_FILENAME} next to {MODEL_FILENAME} "
             f"(or pass a bare .onnx file with --env)"
         )
-    entry = _read_entry(folder, "user")
-    if entry is None:
-        raise ValueError(f"{CARD_FILENAME} of {str(source)!r} is unreadable (see the warning)")
+    try:
+        entry = _parse_card(folder, "user")
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{CARD_FILENAME} of `source` {str(source)!r} {e}") from None
     card = entry.card
-    _check_id(entry.id, f"`id` in {CARD_FILENAME}")
     want = card.get("sha256")
     if not isinstance(want, str) or len(want) != 64:
         raise ValueError(
@@ -431,6 +504,10 @@ def install(
     """
     import tempfile
 
+    if not isinstance(source, (str, os.PathLike)):
+        raise TypeError(
+            f"`source` should be a path (str or os.PathLike). Received {type(source).__name__}"
+        )
     source = Path(source).expanduser()
     if not source.exists():
         raise FileNotFoundError(
@@ -449,7 +526,7 @@ def install(
         elif lower.endswith(".onnx"):
             staging.mkdir()
             shutil.copyfile(source, staging / MODEL_FILENAME)
-            card = _card_for_bare_onnx(staging / MODEL_FILENAME, env_id, model_id)
+            card = _card_for_bare_onnx(staging / MODEL_FILENAME, env_id, model_id, source)
             text = json.dumps(card, indent=2) + "\n"
             (staging / CARD_FILENAME).write_text(text, encoding="utf-8")
             folder = staging
@@ -486,13 +563,14 @@ def install(
         with atomic_dir(dest, force=True) as out:
             for path in sorted(folder.rglob("*")):
                 rel = path.relative_to(folder)
-                if path.is_symlink() or rel.parts[0].startswith("."):
+                if rel.parts[0].startswith(".") or (path.is_symlink() and path.is_dir()):
                     continue
                 if path.is_dir():
                     (out / rel).mkdir(parents=True, exist_ok=True)
-                elif path.is_file():
+                elif path.is_file():  # a link to a file is copied as the file it names
                     (out / rel).parent.mkdir(parents=True, exist_ok=True)
                     shutil.copyfile(path, out / rel)
+            _check_copy(out, card, source)
         for e in clashes:  # a forced install replaces user models under other names
             if e.source == "user" and e.path != dest:
                 shutil.rmtree(e.path)
@@ -502,6 +580,19 @@ def install(
     entry = _read_entry(dest, "user")
     assert entry is not None
     return entry
+
+
+def _check_copy(out: Path, card: dict, source: Path) -> None:
+    """Raise unless the staged copy holds the verified card and model (nothing half-made)."""
+    try:
+        copied = _parse_card(out, "user").card
+    except (OSError, ValueError) as e:
+        raise ValueError(f"The copy of `source` {str(source)!r} is unusable: {e}") from None
+    if copied != card or sha256_file(out / MODEL_FILENAME) != card["sha256"]:
+        raise ValueError(
+            f"`source` {str(source)!r} changed while it was installed: the copied "
+            f"{CARD_FILENAME} or {MODEL_FILENAME} differs from the verified one"
+        )
 
 
 def _renamed_copy(folder: Path, source: Path, model_id: str, dest: Path) -> Path:

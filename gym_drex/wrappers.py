@@ -94,7 +94,8 @@ class LearnedRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise TypeError(f"`env` should be a gymnasium.Env. Received {type(env).__name__}")
         reward_model = _as_model(model)
         reward_model.check_spaces(env)
-        gym.utils.RecordConstructorArgs.__init__(self, model=str(reward_model.path))
+        # recorded absolute: a spec replayed from another working folder still loads it
+        gym.utils.RecordConstructorArgs.__init__(self, model=str(reward_model.path.absolute()))
         gym.Wrapper.__init__(self, env)
         self.reward_model = reward_model
         self._flat_obs = _flattener(env.observation_space)

@@ -361,6 +361,7 @@ def test_fit_from_a_file_and_module_env_id(demos, tmp_path):
                            config=tiny_config())  # fmt: skip
     assert res.card["id"] == "DREX-DrexTestNoisyPendulum-v0"
     assert res.card["env_id"] == "drex_test_envs:DrexTestNoisyPendulum-v0"
+    assert res.card["max_episode_steps"] == 200  # registration reads it without an import
 
 
 def test_default_model_id():

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import warnings
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -15,6 +16,7 @@ from gym_drex.reward_model import RewardModel
 from gym_drex.wrappers import LearnedRewardVectorWrapper, LearnedRewardWrapper
 
 CHEETAH = "DREX-TestCheetah-v0"
+REPO_TESTS = str(Path(__file__).resolve().parent)
 HOPPER = "DREX-TestHopper-v0"
 
 
@@ -100,13 +102,71 @@ def test_make_vec_uses_one_batched_wrapper(store):
     np.testing.assert_allclose(rewards, envs.reward_model(obs), rtol=1e-6)
     sync = gym.make_vec(CHEETAH, num_envs=2, vectorization_mode="sync")
     assert isinstance(sync.envs[0], gym.Wrapper) and sync.envs[0].spec.max_episode_steps == 1000
-    with pytest.raises(ValueError, match=r"`vectorization_mode` should be 'sync' or 'async'"):
+    with pytest.raises(ValueError, match=r"`base_vectorization_mode` should be 'sync' or 'async'"):
         make_registered_vector_env(
             num_envs=2,
             base_env_id="HalfCheetah-v5",
             reward_model=store.models_dir / "cheetah",
-            vectorization_mode="threads",
+            base_vectorization_mode="threads",
         )
+
+
+def test_make_vec_reaches_the_base_vector_env(store):
+    """``gym.make_vec`` passes only kwargs to a vector entry point: the base_ names."""
+    from gymnasium.vector import AsyncVectorEnv, AutoresetMode
+
+    envs = gym.make_vec(CHEETAH, num_envs=2, base_vectorization_mode="async",
+                        base_vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP})  # fmt: skip
+    try:
+        assert isinstance(envs, LearnedRewardVectorWrapper)
+        assert isinstance(envs.env, AsyncVectorEnv)
+        assert envs.autoreset_mode is AutoresetMode.SAME_STEP
+        envs.reset(seed=0)
+        obs, rewards, *_ = envs.step(envs.action_space.sample())
+        np.testing.assert_allclose(rewards, envs.reward_model(obs), rtol=1e-6)
+    finally:
+        envs.close()
+
+
+def test_a_module_base_env_keeps_one_time_limit(model_store, python, tmp_path):
+    """A ``module:EnvId`` base: the limit comes from the card without importing the
+    module at ``import gym_drex``; ``max_episode_steps`` then lengthens episodes."""
+    base = "drex_test_envs:DrexTestNoisyPendulum-v0"
+    new = model_store.add("new", model_id="DREX-TestModuleNew-v0", env_id=base, obs_dim=3)
+    card = json.loads((new / "card.json").read_text())
+    (new / "card.json").write_text(json.dumps({**card, "max_episode_steps": 200}))
+    env = {**model_store.env, "PYTHONPATH": f"{model_store.env['PYTHONPATH']}:{REPO_TESTS}"}
+    code = "import sys, gym_drex; print('drex_test_envs' in sys.modules)"
+    out = subprocess.run([python, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=60)
+    assert out.stdout.split() == ["False"], out.stderr  # the card's limit needs no import
+    model_store.add("old", model_id="DREX-TestModuleOld-v0", env_id=base, obs_dim=3)  # no limit
+    code = """
+import gymnasium as gym, gym_drex
+print(gym.spec("DREX-TestModuleNew-v0").max_episode_steps)
+print(gym.spec("DREX-TestModuleOld-v0").max_episode_steps)  # an older card: imported
+for i in ("DREX-TestModuleNew-v0", "DREX-TestModuleOld-v0"):
+    env = gym.make(i, max_episode_steps=250)
+    chain, e = [], env
+    while isinstance(e, gym.Wrapper):
+        chain.append(type(e).__name__)
+        e = e.env
+    env.reset(seed=0)
+    for t in range(1, 300):
+        *_, term, trunc, _ = env.step(env.action_space.sample())
+        if term or trunc:
+            break
+    print(chain.count("TimeLimit"), t, trunc, env.spec.max_episode_steps)
+"""
+    out = subprocess.run([python, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split("\n")[:4] == ["200", "200", "1 250 True 250", "1 250 True 250"]
+
+
+def test_register_models_names_a_bad_dirs_argument(store):
+    with pytest.raises(TypeError, match=r"`dirs` should be a list of model folders. Received"):
+        register_models(str(store.models_dir / "cheetah"))
 
 
 def test_make_env_wraps_any_env(cheetah_model):

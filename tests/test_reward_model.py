@@ -136,10 +136,26 @@ def test_call_rejects_bad_obs(make_onnx, obs, match):
         RewardModel.load(make_onnx(obs_dim=3))(obs)
 
 
-def test_reward_one_rejects_bad_obs(make_onnx):
-    model = RewardModel.load(make_onnx(obs_dim=3))
+@pytest.mark.parametrize("backend", ["auto", "onnxruntime"])
+def test_reward_one_rejects_bad_obs(make_onnx, backend):
+    model = RewardModel.load(make_onnx(obs_dim=3, act_dim=2), backend=backend)
+    act = np.zeros(2)
     with pytest.raises(ValueError, match=r"`obs` should have shape \(3,\)\. Received \(4,\)"):
-        model.reward_one(np.zeros(4))
+        model.reward_one(np.zeros(4), act)
+    # assignment into the row buffer would have broadcast these, or made None a NaN
+    for obs, found in [(1.0, r"\(\)"), (np.zeros((1, 3)), r"\(1, 3\)")]:
+        with pytest.raises(ValueError, match=rf"`obs` should have shape \(3,\)\. Received {found}"):
+            model.reward_one(obs, act)
+    with pytest.raises(ValueError, match=r"`obs` should be a real-valued array .* dtype object"):
+        model.reward_one(None, act)
+    with pytest.raises(ValueError, match=r"`obs` should be a real-valued array .* complex128"):
+        model.reward_one(np.zeros(3, complex), act)
+    with pytest.raises(ValueError, match=r"`act` should have shape \(2,\)\. Received \(\)"):
+        model.reward_one(np.zeros(3), 0.5)
+    with pytest.raises(ValueError, match=r"`obs` should be a real-valued array .* <U1"):
+        model([["a"] * 3], np.zeros((1, 2)))
+    with pytest.raises(ValueError, match=r"`act` should be a real-valued array .* complex128"):
+        model(np.zeros((1, 3)), np.zeros((1, 2), complex))
 
 
 @pytest.mark.parametrize("act_dim", [0, 2])

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import io
 import json
+import subprocess
 import tarfile
 import zipfile
 
@@ -73,10 +73,11 @@ def test_install_kinds(model_store, src, tmp_path, kind):
 
 def test_install_bare_onnx(model_store, tmp_path):
     onnx = make_linear_model(tmp_path / "r.onnx", env_id=None, obs_dim=17)
-    with pytest.raises(ValueError, match=r"`--env` should name the Gymnasium env"):
+    with pytest.raises(ValueError, match=r"`env_id` \(--env\) should name the env of .*r\.onnx'"):
         store.install(onnx)
     entry = store.install(onnx, env_id="HalfCheetah-v5")
     model_store.registered.append(entry.id)
+    assert entry.card["max_episode_steps"] == 1000  # the base env's registered limit
     assert entry.id == "DREX-Model-v0"  # from the file's metadata
     assert entry.card["sha256"] == store.sha256_file(entry.model_path)
     other = store.install(onnx, env_id="HalfCheetah-v5", model_id="DREX-TestBare-v2")
@@ -137,15 +138,64 @@ def _edit_card(folder, **changes):
         ({"env_id": "Hopper-v5"}, ValueError, r"expects observations .*'Hopper-v5'"),
         ({"env_id": "NoSuchEnv-v0"}, ValueError, r"`env_id` 'NoSuchEnv-v0' .* cannot be made"),
         ({"id": "DREX-NoVersion"}, ValueError, r"should look like 'DREX-<Env>-v<k>'"),
-        ({"id": 5}, ValueError, r"unreadable"),
+        ({"id": 5}, ValueError, r"card\.json of `source` .* non-empty string `id`. Received 5"),
+        ({"id": "DREX:Evil-v0"}, ValueError, r"letters, digits, .* Received 'DREX:Evil-v0'"),
+        ({"id": "My Hopper-v0"}, ValueError, r"should look like .* Received 'My Hopper-v0'"),
+        ({"max_episode_steps": 0}, ValueError, r"`max_episode_steps` should be a positive"),
     ],
 )
 def test_install_verifies_before_copying(model_store, src, changes, error, match):
     _edit_card(src, **changes)
-    with pytest.warns(UserWarning) if changes.get("id") == 5 else contextlib.nullcontext():
-        with pytest.raises(error, match=match):
-            store.install(src)
+    with pytest.raises(error, match=match):
+        store.install(src)
     assert not any(model_store.models_dir.iterdir())  # nothing half-installed
+
+
+def test_a_bad_card_in_the_store_is_skipped_not_fatal(model_store, python):
+    """One folder with an id Gymnasium cannot register must not break the import."""
+    model_store.add("good", model_id="DREX-TestGood-v0")
+    model_store.add("bad", model_id="DREX-TestGood-v0")
+    _edit_card(model_store.models_dir / "bad", id="My Hopper")
+    with pytest.warns(UserWarning, match=r"Skipping model folder .*bad.* Received 'My Hopper'"):
+        assert [e.id for e in store.find_models("user")] == ["DREX-TestGood-v0"]
+    code = (
+        "import warnings; warnings.simplefilter('ignore'); import gymnasium as gym, gym_drex; "
+        "print(gym.make('DREX-TestGood-v0').spec.id)"
+    )
+    out = subprocess.run([python, "-c", code], env=model_store.env, capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "DREX-TestGood-v0"
+
+
+def test_install_copies_what_a_link_names(model_store, src, tmp_path):
+    """A symlinked model.onnx or card.json is installed as the file it names."""
+    linked = tmp_path / "linked"
+    linked.mkdir()
+    (linked / "model.onnx").symlink_to(src / "model.onnx")
+    (linked / "card.json").symlink_to(src / "card.json")
+    entry = store.install(linked)
+    model_store.registered.append(entry.id)
+    assert sorted(p.name for p in entry.path.iterdir()) == ["card.json", "model.onnx"]
+    assert not any(p.is_symlink() for p in entry.path.iterdir())
+    assert (entry.path / "model.onnx").read_bytes() == (src / "model.onnx").read_bytes()
+
+
+@pytest.mark.parametrize("name", ["m.zip", "m.tar.gz"])
+def test_install_names_a_corrupt_archive(model_store, tmp_path, name):
+    bad = tmp_path / name
+    bad.write_bytes(b"garbage\n")
+    kind = "zip" if name.endswith(".zip") else "tar"
+    with pytest.raises(ValueError, match=rf"`source` .*{name}' should be a readable {kind}"):
+        store.install(bad)
+    assert not any(model_store.models_dir.iterdir())
+
+
+def test_arguments_of_the_wrong_type_are_named(model_store):
+    with pytest.raises(TypeError, match=r"`model_id` should be a str. Received NoneType"):
+        store.get_model(None)
+    with pytest.raises(TypeError, match=r"`source` should be a path .* Received int"):
+        store.install(3)
 
 
 def test_install_rejects_missing_parts(model_store, tmp_path, src):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import pickle
 import warnings
 
 import gymnasium as gym
@@ -43,6 +44,16 @@ def test_accepts_loaded_model_and_records_path(cheetah_model):
     again = gym.make(spec)
     assert isinstance(again, LearnedRewardWrapper)
     assert again.reward_model.path == cheetah_model
+
+
+def test_a_relative_model_path_is_recorded_absolute(cheetah_model, monkeypatch, tmp_path):
+    """The spec and a pickled model must load again from another working folder."""
+    monkeypatch.chdir(cheetah_model.parent)
+    env = LearnedRewardWrapper(gym.make("HalfCheetah-v5"), cheetah_model.name)
+    monkeypatch.chdir(tmp_path)
+    assert env.spec.additional_wrappers[-1].kwargs == {"model": str(cheetah_model)}
+    assert gym.make(env.spec).reward_model.path == cheetah_model
+    assert pickle.loads(pickle.dumps(env.reward_model)).path == cheetah_model
 
 
 def test_bad_arguments(cheetah_model):

@@ -322,6 +322,9 @@ def fit(
         "id": model_id,
         "env_id": env_id,
         "env_kwargs": env_kwargs,
+        # the base env's registered time limit, which the DREX id carries; read by
+        # registration so that a module:EnvId base needs no import at `import gym_drex`
+        "max_episode_steps": env_spec(env_id).max_episode_steps,
         "obs_space": meta["obs_space"],
         "act_space": meta["act_space"],
         "uses_action": uses_action,
