@@ -364,8 +364,12 @@ def load_policy(path: str | os.PathLike, *, algo: str | None = None) -> Any:
         algo: one of ``ppo``, ``a2c``, ``sac``, ``td3``, ``ddpg``, ``dqn``.
 
     Example:
-        >>> load_policy("model.zip")  # doctest: +SKIP
-        <stable_baselines3.ppo.ppo.PPO object at ...>
+        >>> import tempfile, pathlib
+        >>> from stable_baselines3 import PPO
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "model.zip"
+        >>> _ = save_policy(PPO("MlpPolicy", "Pendulum-v1", n_steps=64, device="cpu"), path)
+        >>> type(load_policy(path)).__name__  # the algorithm read off the zip
+        'PPO'
 
     Raises:
         FileNotFoundError: if the file does not exist.
@@ -402,8 +406,11 @@ def save_policy(model: Any, path: str | os.PathLike) -> Path:
     """Save an SB3 model atomically to ``path`` (written to a temporary name, renamed).
 
     Example:
-        >>> save_policy(model, "benchmarks/demos/hopper_policy.zip")  # doctest: +SKIP
-        PosixPath('benchmarks/demos/hopper_policy.zip')
+        >>> import tempfile, pathlib
+        >>> from stable_baselines3 import PPO
+        >>> path = pathlib.Path(tempfile.mkdtemp()) / "policy.zip"
+        >>> save_policy(PPO("MlpPolicy", "Pendulum-v1", n_steps=64, device="cpu"), path).name
+        'policy.zip'
     """
     from gym_drex._format import atomic_write
     from gym_drex.demos import _default_permissions

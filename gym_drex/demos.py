@@ -764,6 +764,18 @@ class Demonstrations:
                     f"space is {theirs}"
                 )
         _check_acts_space(self.acts, space_to_json(act_space), source, f"{name}'s action space")
+        if isinstance(act_space, spaces.Box) and self.acts.size:
+            outside = (self.acts < act_space.low - 1e-6) | (self.acts > act_space.high + 1e-6)
+            if outside.any():
+                row = int(np.flatnonzero(outside.reshape(len(self.acts), -1).any(axis=1))[0])
+                warnings.warn(
+                    f"`acts` in {source}: {outside.mean():.1%} of the action values lie "
+                    f"outside {name}'s action bounds (first at row {row}: "
+                    f"{self.acts[row].tolist()} against low {act_space.low.tolist()}, high "
+                    f"{act_space.high.tolist()}). The env clips such actions, and behaviour "
+                    f"cloning, which squashes into the bounds, cannot reproduce them",
+                    stacklevel=4,
+                )
 
     # -- files ---------------------------------------------------------------------
     @classmethod

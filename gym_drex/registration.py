@@ -247,17 +247,17 @@ def register_models(dirs: list[str | os.PathLike] | None = None) -> list[str]:
                 )
                 continue
             del gym.registry[entry.id]
+        env_kwargs = dict(entry.env_kwargs)
+        # A limit in env_kwargs (Minari demos carry their dataset's) is the id's limit:
+        # as a kwarg it would add a second TimeLimit inside.
+        limit = env_kwargs.pop("max_episode_steps", None) or _entry_max_episode_steps(entry)
         try:
             gym.register(
                 id=entry.id,
                 entry_point=_ENTRY_POINT,
                 vector_entry_point=_VECTOR_ENTRY_POINT,
-                max_episode_steps=_entry_max_episode_steps(entry),
-                kwargs={
-                    "base_env_id": entry.env_id,
-                    "reward_model": str(entry.path),
-                    **entry.env_kwargs,
-                },
+                max_episode_steps=limit,
+                kwargs={"base_env_id": entry.env_id, "reward_model": str(entry.path), **env_kwargs},
             )
         except gym.error.Error as e:  # one bad card must not break `import gym_drex`
             warnings.warn(

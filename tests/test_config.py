@@ -44,7 +44,11 @@ def test_round_trip():
      ({"noise_margin": 0.0}, "noise_margin"), ({"seed": -1}, "seed"),
      ({"noise_levels": 4.0}, "noise_levels"), ({"reward_patience": 0}, "reward_patience"),
      ({"n_fits": 0}, "n_fits"), ({"n_fits": 2.0}, "n_fits"), ({"fit_tries": 0}, "fit_tries"),
-     ({"fit_tries": 2, "n_fits": 2}, "fit_tries")],
+     ({"fit_tries": 2, "n_fits": 2}, "fit_tries"), ({"reward_lr": -1.0}, "reward_lr"),
+     ({"reward_lr": float("nan")}, "reward_lr"), ({"bc_lr": 0}, "bc_lr"),
+     ({"reward_weight_decay": -1e-4}, "reward_weight_decay"), ({"gamma": "0.99"}, "gamma"),
+     ({"fixed_horizon": "False"}, "fixed_horizon"), ({"use_action": 1}, "use_action"),
+     ({"clip": float("inf")}, "clip"), ({"still_pose_level": "0.5"}, "still_pose_level")],
 )  # fmt: skip
 def test_bad_values_name_the_knob(kw, name):
     with pytest.raises(ValueError, match=f"`{name}`"):

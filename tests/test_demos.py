@@ -6,6 +6,7 @@ import dataclasses
 import json
 import os
 import pickle
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -325,6 +326,21 @@ def test_env_action_mismatch(tmp_path):
         r"space is a Box of shape \(1,\)",
     ):
         Demonstrations.load(path, env=gym.make("Pendulum-v1"))
+
+
+def test_env_actions_out_of_bounds_warn(tmp_path):
+    """The env clips them and behaviour cloning cannot reach them: say so, naming a row."""
+    path = tmp_path / "demos.npz"
+    acts = np.array([[0.5], [1.0], [-2.0], [150.0], [3.0]], np.float32)
+    make_demos(acts=acts).save(path)
+    with pytest.warns(UserWarning, match=r"`acts` in demos.npz: 40.0% of the action values "
+                                         r"lie outside Pendulum-v1's action bounds \(first at "
+                                         r"row 3: \[150.0\] against low \[-2.0\], high"):
+        Demonstrations.load(path, env="Pendulum-v1")
+    make_demos(acts=np.clip(acts, -2, 2)).save(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Demonstrations.load(path, env="Pendulum-v1")
 
 
 def test_env_discrete_actions(tmp_path):

@@ -317,6 +317,7 @@ def test_existing_output_refused_without_force(demos, fitted):
 def test_force_replaces(demos, tmp_path):
     out = tmp_path / "m"
     out.mkdir()
+    (out / "card.json").write_text("{}")  # an earlier model folder
     (out / "stale.txt").write_text("old")
     gym_drex.fit(demos, config=tiny_config(), out_dir=out, force=True)
     assert not (out / "stale.txt").exists() and (out / "model.onnx").exists()
@@ -362,6 +363,74 @@ def test_fit_from_a_file_and_module_env_id(demos, tmp_path):
     assert res.card["id"] == "DREX-DrexTestNoisyPendulum-v0"
     assert res.card["env_id"] == "drex_test_envs:DrexTestNoisyPendulum-v0"
     assert res.card["max_episode_steps"] == 200  # registration reads it without an import
+
+
+def test_fit_demos_that_carry_a_time_limit(demos, tmp_path):
+    """Minari demos carry their dataset's limit in env_kwargs: the rollouts still run to
+    the horizon, and the model's id gets the limit as its (one) TimeLimit."""
+    from gym_drex.registration import register_models
+
+    res = gym_drex.fit(demos, env_kwargs={"max_episode_steps": 45}, config=tiny_config(),
+                       out_dir=tmp_path / "m", model_id="DREX-TestLimited-v0")  # fmt: skip
+    assert res.card["env_kwargs"] == {"max_episode_steps": 45}
+    assert res.report["rollout_lengths"]["min"] == tiny_config().horizon
+    try:
+        assert register_models([res.out_dir]) == ["DREX-TestLimited-v0"]
+        env = gym.make("DREX-TestLimited-v0")
+        assert env.spec.max_episode_steps == 45 and "max_episode_steps" not in env.spec.kwargs
+        limits, e = [], env
+        while isinstance(e, gym.Wrapper):
+            limits += [e._max_episode_steps] if isinstance(e, gym.wrappers.TimeLimit) else []
+            e = e.env
+        assert limits == [45]
+    finally:
+        gym.registry.pop("DREX-TestLimited-v0", None)
+
+
+def test_force_replaces_only_a_model_folder(demos, tmp_path, monkeypatch):
+    """--force replaces the folder whole, so it refuses, before any work, a folder that
+    holds the demos, a folder of other files, and the working folder."""
+    held = tmp_path / "od"
+    held.mkdir()
+    demos.save(held / "demos.npz")
+    (held / "card.json").write_text("{}")
+    with pytest.raises(ValueError, match=r"`out_dir` .*od' holds the demos being fit"):
+        gym_drex.fit(held / "demos.npz", out_dir=held, force=True, config=tiny_config())
+    assert (held / "demos.npz").is_file()
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "notes.txt").write_text("x")
+    with pytest.raises(FileExistsError, match=r"should be a new folder or a model folder"):
+        gym_drex.fit(demos, out_dir=other, force=True, config=tiny_config())
+    monkeypatch.chdir(other)
+    with pytest.raises(ValueError, match=r"the working folder or one above it"):
+        gym_drex.fit(demos, out_dir=".", force=True, config=tiny_config())
+    assert (other / "notes.txt").is_file()
+
+
+def test_a_bad_model_id_is_refused_before_any_work(demos, tmp_path):
+    with pytest.raises(ValueError, match=r"`model_id` \(--model-id\) should look like .* "
+                                         r"Received 'My Reward'"):
+        gym_drex.fit(demos, model_id="My Reward", out_dir=tmp_path / "m", config=tiny_config())
+    assert not (tmp_path / "m").exists()
+
+
+class _MultiDiscretePendulum(gym.Wrapper):
+    def __init__(self):
+        super().__init__(gym.make("Pendulum-v1"))
+        self.action_space = gym.spaces.MultiDiscrete([3, 3])
+
+
+def test_env_errors_are_named_before_any_work(demos, tmp_path):
+    with pytest.raises(ValueError, match=r"`env_kwargs` \{'gravity_typo': 9\} should be "
+                                         r"keyword arguments Pendulum-v1 takes"):
+        gym_drex.fit(demos, env_kwargs={"gravity_typo": 9}, config=tiny_config())
+    gym.register("DrexTestMultiDiscrete-v0", entry_point=_MultiDiscretePendulum)
+    try:
+        with pytest.raises(ValueError, match=r"should have a Box or Discrete action space"):
+            gym_drex.fit(demos, env_id="DrexTestMultiDiscrete-v0", config=tiny_config())
+    finally:
+        gym.registry.pop("DrexTestMultiDiscrete-v0", None)
 
 
 def test_default_model_id():

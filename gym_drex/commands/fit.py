@@ -46,7 +46,14 @@ def _converter(name: str, tp: Any):
         inner = next(a for a in args if a is not type(None))
 
         def parse_optional(text: str):
-            return None if text.lower() in ("none", "off") else inner(text)
+            if text.lower() in ("none", "off"):
+                return None
+            try:
+                return inner(text)
+            except ValueError:
+                raise argparse.ArgumentTypeError(
+                    f"`--{name}` should be {inner.__name__} or none. Received {text!r}"
+                ) from None
 
         return parse_optional
     if origin is typing.Literal:
@@ -89,7 +96,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help='extra gym.make kwargs as JSON, e.g. \'{"ctrl_cost_weight": 0.1}\'',
     )  # fmt: skip
     p.add_argument("--model-id", default=None, help="registered id (default: DREX-<Name>-v0)")
-    p.add_argument("--force", action="store_true", help="replace an existing output folder")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing model folder (whole; not one holding the demos)")
     p.add_argument("--quiet", action="store_true", help="no progress bars or summary")
     knobs = p.add_argument_group("knobs (default: the preset's value; improved shown)")
     for f in dataclasses.fields(FitConfig):
@@ -106,7 +114,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                help=text)  # fmt: skip
         else:
             choices = list(typing.get_args(tp)) if typing.get_origin(tp) is typing.Literal else None
-            knobs.add_argument(flag, type=_converter(f.name, tp), default=None, choices=choices,
+            knobs.add_argument(flag, type=_converter(flag[2:], tp), default=None, choices=choices,
                                metavar=None if choices else f.name.upper(),
                                help=text)  # fmt: skip
     p.set_defaults(func=run)

@@ -113,7 +113,16 @@ class BCPolicy(nn.Module):
 
 @dataclass(frozen=True)
 class BCResult:
-    """A trained :class:`BCPolicy` with its losses."""
+    """A trained :class:`BCPolicy` with its losses (what :func:`train_bc` returns).
+
+    Example:
+        >>> from gymnasium.spaces import Box
+        >>> x = np.random.default_rng(0).normal(size=(50, 3)).astype(np.float32)
+        >>> r = train_bc(x, np.tanh(x[:, :1]), Box(-9, 9, (3,)), Box(-1, 1, (1,)),
+        ...              hidden=(8,), max_epochs=2, rng=np.random.default_rng(0))
+        >>> r.epochs <= 2 and r.val_loss >= 0
+        True
+    """
 
     policy: BCPolicy
     train_loss: float

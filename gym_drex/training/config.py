@@ -8,6 +8,7 @@ from the field's ``help`` metadata. This module imports no torch, so ``gym-drex 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -77,7 +78,7 @@ def _f(default: Any, help: str, **kw: Any) -> Any:
 
 @dataclass(frozen=True)
 class FitConfig:
-    """Configuration of :func:`gym_drex.training`. The defaults are the improved preset.
+    """Configuration of :func:`gym_drex.fit`. The defaults are the improved preset.
 
     Use :meth:`improved` (the default) or :meth:`drex` (baseline D-REX, Brown et al.
     2019) and override single knobs with :func:`dataclasses.replace` or keyword
@@ -227,6 +228,21 @@ class FitConfig:
         for name in int_fields:
             v = getattr(self, name)
             check(isinstance(v, int) and not isinstance(v, bool), name, "an integer")
+        for name in ("fixed_horizon", "normalize_input", "nonnegative", "use_action"):
+            check(isinstance(getattr(self, name), bool), name, "True or False")
+        float_fields = (
+            "bc_lr", "bc_val_fraction", "max_noise", "noise_margin", "gamma", "eta",
+            "reward_lr", "reward_weight_decay", "reward_min_delta",
+        )  # fmt: skip
+        for name in float_fields + ("clip", "still_pose_level"):
+            v = getattr(self, name)
+            if v is None and name in ("clip", "still_pose_level"):
+                continue
+            check(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v),
+                  name, "a finite number")  # fmt: skip
+        check(self.bc_lr > 0, "bc_lr", "positive")
+        check(self.reward_lr > 0, "reward_lr", "positive")
+        check(self.reward_weight_decay >= 0, "reward_weight_decay", ">= 0")
         check(self.seed >= 0, "seed", "a non-negative integer")
         check(self.bc_patience >= 1, "bc_patience", "at least 1")
         check(self.reward_patience >= 1, "reward_patience", "at least 1")

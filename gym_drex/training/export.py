@@ -114,9 +114,12 @@ def to_onnx(
 
 def check_parity(
     model: RewardEnsemble, proto: onnx.ModelProto, obs: np.ndarray, act: np.ndarray | None = None,
-    *, scale: float = 1.0, atol: float = 1e-5,
+    *, scale: float = 1.0, atol: float = 1e-5, rtol: float = 1e-5,
 ) -> float:  # fmt: skip
-    """Max abs difference between torch and onnxruntime on a batch; raises above ``atol``.
+    """Max abs difference between torch and onnxruntime on a batch; raises above
+    ``atol + rtol * max |torch's rewards|``: float32 rounding grows with the size of
+    the sums inside the net, which an unbounded linear-output net can make large, and
+    shows on every row, small rewards included.
 
     Example:
         >>> from gym_drex.training.reward_net import RewardNet
@@ -125,7 +128,7 @@ def check_parity(
         True
 
     Raises:
-        RuntimeError: when the two disagree by more than ``atol``.
+        RuntimeError: when the two disagree by more than that.
     """
     import onnxruntime as ort
 
@@ -137,9 +140,15 @@ def check_parity(
     with torch.no_grad():
         a = None if act is None else torch.as_tensor(feed["act"])
         want = (model(torch.as_tensor(feed["obs"]), a) * scale).numpy()
-    diff = float(np.max(np.abs(got - want))) if len(want) else 0.0
-    if not diff < atol:
-        raise RuntimeError(f"ONNX export differs from torch by {diff:.3g} (> {atol})")
+    if not len(want):
+        return 0.0
+    diff = float(np.max(np.abs(got - want)))
+    size = float(np.max(np.abs(want)))
+    if not diff <= atol + rtol * size:  # NaN counts as a difference
+        raise RuntimeError(
+            f"ONNX export differs from torch by {diff:.3g} (> {atol} + {rtol} x the largest "
+            f"reward, {size:.6g})"
+        )
     return diff
 
 

@@ -63,6 +63,13 @@ class FitResult:
         card: the contents of card.json.
         reward: the trained torch reward (an ensemble of one or more nets).
         onnx_bytes: the serialised ONNX model.
+
+    Example:
+        >>> from gym_drex.training.reward_net import RewardNet
+        >>> res = FitResult(None, {}, {"id": "DREX-Pendulum-v0"},
+        ...                 RewardEnsemble([RewardNet(3, hidden=(4,))]), b"")
+        >>> res.card["id"], res.model_path
+        ('DREX-Pendulum-v0', None)
     """
 
     out_dir: Path | None
@@ -73,14 +80,23 @@ class FitResult:
 
     @property
     def model_path(self) -> Path | None:
-        """Path of model.onnx, when written."""
+        """Path of model.onnx, when written.
+
+        Example:
+            >>> from gym_drex.training.reward_net import RewardNet
+            >>> net = RewardEnsemble([RewardNet(3, hidden=(4,))])
+            >>> FitResult(Path("out"), {}, {}, net, b"").model_path
+            PosixPath('out/model.onnx')
+        """
         return None if self.out_dir is None else self.out_dir / MODEL_FILENAME
 
     def predict(self, obs: np.ndarray, act: np.ndarray | None = None) -> np.ndarray:
         """Learned rewards ``R(s'[, a])`` of a batch, with the torch model.
 
         Example:
-            >>> result.predict(np.zeros((2, 3), np.float32)).shape  # doctest: +SKIP
+            >>> from gym_drex.training.reward_net import RewardNet
+            >>> res = FitResult(None, {}, {}, RewardEnsemble([RewardNet(3, hidden=(4,))]), b"")
+            >>> res.predict(np.zeros((2, 3), np.float32)).shape
             (2,)
         """
         with torch.no_grad():
@@ -168,7 +184,8 @@ def fit(
         config: the knobs; default :meth:`FitConfig.improved`.
         out_dir: folder to write model.onnx, card.json, report.json and report.png
             into (atomically: all or nothing); None writes nothing.
-        force: replace an existing ``out_dir``.
+        force: replace an existing ``out_dir``, whole: an earlier model folder (one
+            with card.json) or an empty folder, and not one holding ``demos``.
         model_id: the id the model registers as; default ``DREX-<Name>-v0``.
         progress: show a progress bar per phase.
         command: the command line that made this model, recorded in card.json.
@@ -190,15 +207,19 @@ def fit(
         ('DREX-Pendulum-v0', (2,))
 
     Raises:
-        FileExistsError: if ``out_dir`` exists and ``force`` is false (checked first).
+        FileExistsError: if ``out_dir`` exists and ``force`` is false, or it is not a
+            model folder (checked first).
         gym_drex.demos.DemonstrationsError: if the demos do not fit the env.
-        ValueError: if ``config.fit_tries`` > 1 and the env's actions are not a Box.
+        ValueError: if ``config.fit_tries`` > 1 and the env's actions are not a Box; if
+            ``out_dir`` holds the demos file or is the working folder (force=True).
     """
     config = config or FitConfig.improved()
-    if out_dir is not None and Path(out_dir).exists() and not force:
-        raise FileExistsError(
-            f"`out_dir` {str(out_dir)!r} already exists; pass force=True (--force) to replace it"
-        )
+    if model_id is not None:  # before any work: `models install` would refuse it after
+        from gym_drex.store import _check_id
+
+        _check_id(model_id, "`model_id` (--model-id)")
+    if out_dir is not None:
+        _check_out_dir(Path(out_dir), force, None if isinstance(demos, Demonstrations) else demos)
     source = "<memory>"
     if not isinstance(demos, Demonstrations):
         source = str(demos)
@@ -206,12 +227,29 @@ def fit(
     env_id = env_id or demos.env_id
     env_kwargs = {**demos.env_kwargs, **(env_kwargs or {})}
     env_spec(env_id)  # imports the module of a module:EnvId id, fails early if unknown
-    probe = gym.make(env_id, **env_kwargs)
+    try:
+        probe = gym.make(env_id, **env_kwargs)
+    except TypeError as e:  # a kwarg the env does not take
+        raise ValueError(
+            f"`env_kwargs` {env_kwargs} should be keyword arguments {env_id} takes: {e}"
+        ) from None
     obs_space, act_space = probe.observation_space, probe.action_space
+    if not isinstance(act_space, (gym.spaces.Box, gym.spaces.Discrete)):
+        probe.close()
+        raise ValueError(
+            f"{env_id} should have a Box or Discrete action space for the fit (behaviour "
+            f"cloning and the noise act on these). Received {act_space}"
+        )
     try:
         demos.validate(probe, min_length=1, source=source)
     finally:
         probe.close()
+    if (config.still_pose_level is not None and config.use_action
+            and not isinstance(act_space, gym.spaces.Box)):  # fmt: skip
+        raise ValueError(
+            "`still_pose_level` with `use_action` needs a Box action space (zero actions "
+            f"mean holding still); {env_id} has {type(act_space).__name__} actions"
+        )
     if config.fit_tries > 1 and not isinstance(act_space, gym.spaces.Box):
         raise ValueError(
             f"`fit_tries` {config.fit_tries} ranks the tries by their idle ratio (report.json "
@@ -227,7 +265,7 @@ def fit(
         warnings.warn(
             f"{env_id} has {type(act_space).__name__} actions and `noise` {config.noise!r} "
             f"needs a Box action space: using noise={noise!r}",
-            stacklevel=2,
+            stacklevel=3,  # the caller of fit, past mujoco_warnings_once's frame
         )
         config = dataclasses.replace(config, noise=noise)
     if config.noise != "epsilon" and not isinstance(act_space, gym.spaces.Box):
@@ -363,6 +401,41 @@ def fit(
         written = Path(out_dir)
     bar.update(1)
     return FitResult(written, _clean(report), _clean(card), reward, data)
+
+
+def _check_out_dir(out: Path, force: bool, demos_path: Any) -> None:
+    """Refuse, before any work, an ``out_dir`` that ``force`` must not replace.
+
+    The folder is replaced whole (it appears complete or not at all), so it must be a
+    new folder or an earlier model folder, and must not hold the demos being fit.
+    """
+    if not out.exists():
+        return
+    if not force:
+        raise FileExistsError(
+            f"`out_dir` {str(out)!r} already exists; pass force=True (--force) to replace it"
+        )
+    where = out.resolve()
+    if where == Path.cwd().resolve() or where in Path.cwd().resolve().parents:
+        raise ValueError(
+            f"`out_dir` should be a model folder to write. Received {str(out)!r}, the working "
+            f"folder or one above it, which force=True would replace whole"
+        )
+    if demos_path is not None:
+        demos_file = Path(demos_path).expanduser().resolve()
+        if demos_file == where or where in demos_file.parents:
+            raise ValueError(
+                f"`out_dir` {str(out)!r} holds the demos being fit ({str(demos_path)!r}), "
+                f"and force=True replaces the folder whole; write the model elsewhere"
+            )
+    if not out.is_dir() or (
+        not (out / CARD_FILENAME).is_file() and next(out.iterdir(), None) is not None
+    ):
+        raise FileExistsError(
+            f"`out_dir` {str(out)!r} should be a new folder or a model folder (with "
+            f"{CARD_FILENAME}) for force=True to replace; it is "
+            f"{'a folder of other files' if out.is_dir() else 'a file'}"
+        )
 
 
 @dataclass

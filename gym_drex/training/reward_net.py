@@ -99,7 +99,17 @@ class RewardEnsemble(nn.Module):
 
 @dataclass(frozen=True)
 class RewardTrainResult:
-    """The trained reward and its learning curve."""
+    """The trained reward and its learning curve (what :func:`train_reward` returns).
+
+    ``history`` holds one entry per epoch; ``reward`` is the ensemble at the epoch
+    early stopping kept.
+
+    Example:
+        >>> r = RewardTrainResult(RewardEnsemble([RewardNet(2, hidden=(4,))]), 0.9, 0.8,
+        ...                       0.4, 3, [])
+        >>> r.val_accuracy, r.epochs
+        (0.8, 3)
+    """
 
     reward: RewardEnsemble
     train_accuracy: float

@@ -46,6 +46,11 @@ class Rollout:
             standard env would have terminated (its first unhealthy step); None when
             it stayed healthy or the env has no such option. The states after it are
             the ones a terminating env never shows (see ``FitConfig.offset``).
+
+    Example:
+        >>> r = Rollout(np.zeros((4, 3)), np.zeros((3, 1)), np.ones(3), level=0.5, length=3)
+        >>> r.obs[1:].shape, r.true_return
+        ((3, 3), 3.0)
     """
 
     obs: np.ndarray
@@ -97,7 +102,9 @@ def make_rollout_env(
     """Make the env rollouts run in.
 
     With ``fixed_horizon``, ``terminate_when_unhealthy=False`` is passed where the env
-    takes it (the user's ``env_kwargs`` win), and the time limit is the horizon.
+    takes it (the user's ``env_kwargs`` win), and the time limit is the horizon. A
+    ``max_episode_steps`` in ``env_kwargs`` (Minari demos carry their dataset's) is
+    the env's limit for PPO and evaluation; rollouts run to the horizon instead.
 
     Example:
         >>> env = make_rollout_env("Pendulum-v1", horizon=50, fixed_horizon=True)
@@ -105,6 +112,7 @@ def make_rollout_env(
         50
     """
     kwargs = dict(env_kwargs or {})
+    kwargs.pop("max_episode_steps", None)  # the horizon is the rollouts' limit
     if watches_termination(env_id, fixed_horizon):
         kwargs.setdefault("terminate_when_unhealthy", False)
     return gym.make(env_id, max_episode_steps=horizon, **kwargs)
