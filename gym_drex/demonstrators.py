@@ -397,6 +397,11 @@ def load_policy(path: str | os.PathLike, *, algo: str | None = None) -> Any:
         near = difflib.get_close_matches(key, list(_ALGOS), n=1)
         hint = f"; did you mean {near[0]!r}?" if near else ""
         raise ValueError(f"`algo` should be one of {', '.join(_ALGOS)}. Received {algo!r}{hint}")
+    found = _algo_from_zip(p)  # its policy class: PPO/A2C share one, as TD3/DDPG do
+    family = {"ppo": ("ppo", "a2c"), "td3": ("td3", "ddpg")}.get(found or "", (found,))
+    if found is not None and key not in family:
+        raise ValueError(f"`algo` {algo!r} does not match {str(p)!r}, whose policy was "
+                         f"written by {' or '.join(f.upper() for f in family)}")  # fmt: skip
     sb3, torch = _require_sb3()
     torch.set_num_threads(1)
     return getattr(sb3, _ALGOS[key]).load(p, device="cpu")

@@ -428,7 +428,7 @@ def _check_id(model_id: Any, what: str) -> None:
         )
 
 
-def _verify(folder: Path, source: Path) -> dict:
+def _verify(folder: Path, source: Path, *, bare: bool = False) -> dict:
     """Check the card, the sha256, that the model loads and that its env fits it."""
     import gymnasium as gym
 
@@ -456,7 +456,10 @@ def _verify(folder: Path, source: Path) -> dict:
         env = gym.make(entry.env_id, **entry.env_kwargs)
     except gym.error.Error as e:
         raise ValueError(
-            f"`env_id` {entry.env_id!r} in {CARD_FILENAME} of {str(source)!r} cannot be made: {e}"
+            f"`env_id` {entry.env_id!r} "
+            + ("(--env, or the .onnx file's metadata)" if bare
+               else f"in {CARD_FILENAME} of {str(source)!r}")
+            + f" cannot be made: {e}"
         ) from None
     try:
         model.check_spaces(env)
@@ -508,6 +511,8 @@ def install(
         raise TypeError(
             f"`source` should be a path (str or os.PathLike). Received {type(source).__name__}"
         )
+    if model_id is not None:  # named as the flag, not as the card it would be written to
+        _check_id(model_id, "`model_id` (--id)")
     source = Path(source).expanduser()
     if not source.exists():
         raise FileNotFoundError(
@@ -545,7 +550,7 @@ def install(
             )
         if not bare and model_id is not None:
             folder = _renamed_copy(folder, source, model_id, Path(tmp) / "renamed")
-        card = _verify(folder, source)
+        card = _verify(folder, source, bare=bare)
         new_id = card["id"]
         clashes = [e for e in find_models() if e.id == new_id]
         if clashes and not force:

@@ -182,14 +182,23 @@ timesteps = 128
         (BASE.replace("timesteps = 128", 'timesteps = "1M"'), "`timesteps` .* positive integer"),
         (BASE.replace("seeds = [0]", 'seeds = ["a"]'), "`seeds` .* list of integers"),
         (BASE.replace('envs = ["Pendulum-v1"]', 'envs = "Pendulum-v1"'), "`envs` .* list"),
-        (BASE.replace("seeds = [0]", 'seeds = [0]\nnoise = ["pink"]'), "`noise` should be one of"),
+        (BASE.replace("seeds = [0]", 'seeds = [0]\nnoise = ["pink"]'), "`noise` .* among"),
         (BASE + "[fit]\nhorizon = 60\nbogus_knob = 1\n", r"\[fit\] in g.toml.*bogus_knob"),
         (BASE + "[fit]\nnoise_levels = 1\n", "`noise_levels` should be at least 2"),
         (BASE + "[fit]\nseed = 3\n", "`seed` cannot be set in \\[fit\\]"),
         ('ppo = "td3"\n' + BASE, r"`ppo` in g.toml should be one of \('zoo', 'sb3'\)"),
         (BASE.replace(DEMOS.as_posix(), "nowhere.npz"), "demos for Pendulum-v1 .* do not exist"),
-        (BASE.split("[demos]")[0], "`demos` in the grid file has no entry for 'Pendulum-v1'"),
+        (BASE.split("[demos]")[0], r"\[demos\] in g.toml has no entry for 'Pendulum-v1'"),
         ("envs = [", "not valid TOML"),
+        ('seed = [0]\n' + BASE, r"unknown key\(s\) \['seed'\] .*did you mean `seeds`"),
+        (BASE + "[fit]\nn_pair = 3\n", r"knob `n_pair`; did you mean `n_pairs`"),
+        (BASE.replace("seeds = [0]", "seeds = [0, 1, 0]"), r"`seeds` .* not repeat .* \[0\]"),
+        (BASE.replace('"improved", "oracle"', '"oracle", "oracle"'), r"`variants` .* not repeat"),
+        (BASE.replace("Pendulum-v1", "Pendulm-v1"), r"`envs` in g.toml: 'Pendulm-v1' cannot"),
+        (BASE.replace('envs = ["Pendulum-v1"]', 'envs = ["CartPole-v1"]').replace(
+            '"Pendulum-v1" =', '"CartPole-v1" ='), r"\[demos\] 'CartPole-v1' .* does not fit"),
+        ('name = 5\n' + BASE.replace('name = "g"\n', ""), r"`name` in g.toml should be"),
+        ("ppo_seed_offset = -1\n" + BASE, r"`ppo_seed_offset` .* non-negative integer"),
     ],
 )
 def test_load_grid_errors(tmp_path, body, match):
@@ -208,6 +217,20 @@ def test_grid_ppo_settings(tmp_path):
         assert zoo.fingerprint(cell) == same.fingerprint(cell) != sb3.fingerprint(cell)
     old = type(zoo)(**{k: v for k, v in zoo.__dict__.items() if k != "ppo"})
     assert old.fingerprint(zoo.cells()[0]) == zoo.fingerprint(zoo.cells()[0])
+
+
+def test_load_grid_checks_noise_against_the_actions(tmp_path):
+    body = BASE.replace("Pendulum-v1", "CartPole-v1").replace("seeds = [0]", 'seeds = [0]\n'
+                                                              'noise = ["gaussian", "preset"]')
+    with pytest.raises(ValueError, match=r"\['gaussian'\] need a Box action space, and "
+                                         r"CartPole-v1 has Discrete actions"):
+        load_grid(_grid_file(tmp_path, body))
+    with pytest.raises(FileNotFoundError, match=r"grid file '.*nope.toml' does not exist"):
+        load_grid(tmp_path / "nope.toml")
+    zero = load_grid(_grid_file(tmp_path, "ppo_seed_offset = 0\n" + BASE))  # the default
+    assert zero.ppo_seed_offset == 0
+    assert zero.fingerprint(zero.cells()[0]) == load_grid(_grid_file(tmp_path, BASE)).fingerprint(
+        zero.cells()[0])
 
 
 def test_load_grid_oracle_only_needs_no_demos(tmp_path):
@@ -361,7 +384,9 @@ def test_a_failed_cell_does_not_stop_the_others(tmp_path):
         'name = "f"\nenvs = ["NoSuchEnv-v0", "Pendulum-v1"]\nvariants = ["oracle"]\n'
         "seeds = [0]\ntimesteps = 64\neval_episodes = 1\n"
     )
-    grid, results = load_grid(_grid_file(tmp_path, body)), tmp_path / "r.jsonl"
+    # load_grid would refuse the env at once; skip its checks to fail one cell at run time
+    grid = load_grid(_grid_file(tmp_path, body), check_envs=False)
+    results = tmp_path / "r.jsonl"
     logs: list[str] = []
     with pytest.raises(RuntimeError, match=r"1 of 2 cells failed \(NoSuchEnv-v0/oracle/-/seed0\)"):
         run_grid(grid, results, workers=1, workdir=tmp_path / "runs", log=logs.append)
@@ -607,8 +632,7 @@ def test_report_without_grid_files_says_so(tmp_path):
     assert _table_row(t2, "improved")[1] == "n = 0 (not run)"
     assert _table_row(t2, "baseline D-REX")[1] == "n = 0 (not run)"
     assert _table_row(t2, "oracle (true reward)")[1:3] == ["1", "1029"]
-    assert "Grid file(s) not found for `table2`" in text
-    assert "the planned cells are unknown" in text
+    assert "Planned cells unknown for `table2`: no grid file found." in text
 
 
 def test_report_combines_files_and_budgets(tmp_path):
@@ -651,6 +675,45 @@ def test_report_errors(tmp_path):
     mixed = _write(tmp_path / "m.jsonl", [zoo, sb3])
     with pytest.raises(ValueError, match=r"mix PPO settings \(sb3, zoo\)"):
         write_report([mixed], grids=[])
+
+
+def test_report_shows_only_the_lines_the_grid_takes_as_done(tmp_path):
+    """A line of another fingerprint (other grid settings) or of a seed the grid no
+    longer plans stays out of the tables, listed as superseded with the reason."""
+    grid = load_grid(TINY)
+    oracle = grid.cells()[1]
+    now = grid.fingerprint(oracle)
+    rows = [{**_row("Pendulum-v1", "oracle", None, 0, -150.0, grid="tiny", steps=256),
+             "fingerprint": now},
+            {**_row("Pendulum-v1", "oracle", None, 0, -999.0, grid="tiny", steps=256),
+             "fingerprint": "0" * 16},  # later, but run with other settings
+            _row("Pendulum-v1", "oracle", None, 7, -5.0, grid="tiny", steps=256)]  # fmt: skip
+    text = write_report([_write(tmp_path / "tiny.jsonl", rows)], grids=[TINY]).read_text()
+    t2 = _section(text, "## 1. Table 2")
+    assert _table_row(t2, "oracle (true reward)")[1:3] == ["1", "-150"]
+    sup = text.split("Superseded results")[1]
+    assert f"fingerprint {'0' * 16} -> {now}" in sup and "| -999.0 |" in sup
+    assert "`Pendulum-v1/oracle/-/seed7` | -5.0 | not planned by grid `tiny` now" in sup
+
+
+def test_report_needs_cell_lines_and_names_a_grid_that_does_not_load(tmp_path):
+    empty = tmp_path / "e.jsonl"
+    empty.write_text('{"foo": 1}\n')
+    with pytest.raises(ValueError, match=r"should hold finished cell lines .* none was found"):
+        write_report([empty])
+    assert main(["bench", "--report", str(empty)]) == 1
+    (tmp_path / "g.toml").write_text("colour = 1\n" + BASE)
+    rows = [_row("Pendulum-v1", "oracle", None, 0, -150.0, grid="g", steps=128)]
+    text = write_report([_write(tmp_path / "g.jsonl", rows)]).read_text()
+    assert "Planned cells unknown for `g`: `" in text and "unknown key(s) ['colour']" in text
+    with pytest.raises(ValueError, match=r"`--report` takes results JSONL files; '.*g.toml' "
+                                         r"is a grid file"):
+        from gym_drex.cli import build_parser
+        from gym_drex.commands.bench import run
+
+        run(build_parser().parse_args(["bench", "--report", str(tmp_path / "g.jsonl"),
+                                       str(tmp_path / "g.toml")]))  # fmt: skip
+    assert main(["bench", str(TINY), "-r", str(tmp_path)]) == 1  # a folder, not a file
 
 
 def test_report_refuses_two_grids_fitting_one_cell_differently(tmp_path):
@@ -816,8 +879,8 @@ def test_a_grid_trains_ppo_with_seeds_offset_from_the_fits(tmp_path):
     assert (line["seed"], line["ppo_seed"], line["train"]["seed"]) == (3, 103, 103)
     (again,) = run_grid(plain, tmp_path / "q.jsonl", workers=1, workdir=tmp_path / "runs")
     assert "ppo_seed" not in again and again["train"]["seed"] == 3
-    with pytest.raises(ValueError, match="`ppo_seed_offset` in g.toml should be a positive"):
-        load_grid(_grid_file(tmp_path, "ppo_seed_offset = 0\n" + body))
+    with pytest.raises(ValueError, match="`ppo_seed_offset` in g.toml should be a non-negative"):
+        load_grid(_grid_file(tmp_path, "ppo_seed_offset = -100\n" + body))
 
 
 def test_a_grid_cell_can_try_several_ppo_runs(tmp_path):

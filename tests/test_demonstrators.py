@@ -236,14 +236,36 @@ def test_cli_env_module_and_kwargs(tmp_path, monkeypatch, capsys):
         (["--env-kwargs", "[1]"], "`--env-kwargs` should be a JSON object"),
         (["--episodes", "0"], "`--episodes` should be at least 1"),
         (["--save-policy", "p.zip", "--policy", "x.zip"], "only applies with --train-timesteps"),
+        (["--ppo-kwargs", '{"n_steps": 8}'], "`--ppo-kwargs` only applies with --train-timesteps"),
+        (["--eval-every", "100"], "`--eval-every` only applies with --train-timesteps"),
+        (["--train-timesteps", "10", "--algo", "sac"], "`--algo` only applies with --policy"),
+        (["--train-timesteps", "10", "--ppo-kwargs", '{"n_step": 5}'],
+         "`--ppo-kwargs` should name arguments of stable_baselines3.PPO; unknown: ['n_step']"),
+        (["--train-timesteps", "10", "--env-kwargs", '{"bogus": 1}'],
+         "`--env-kwargs` {'bogus': 1} should be keyword arguments Pendulum-v1 takes"),
     ],
 )
 def test_cli_argument_errors(tmp_path, capsys, extra, message):
     argv = ["demos", "Pendulum-v1", "-o", str(tmp_path / "d.npz")]
-    if "--policy" not in extra:
+    if "--policy" not in extra and "--train-timesteps" not in extra:
         argv += ["--policy", str(tmp_path / "x.zip")]
     assert main(argv + extra) == 1
     assert message in capsys.readouterr().err
+
+
+def test_cli_refuses_a_folder_or_the_wrong_algorithm(tmp_path, capsys):
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+
+    policy = save_policy(PPO("MlpPolicy", "Pendulum-v1", n_steps=64, device="cpu"),
+                         tmp_path / "ppo.zip")  # fmt: skip
+    argv = ["demos", "Pendulum-v1", "--policy", str(policy)]
+    assert main(argv + ["-o", str(tmp_path), "--force"]) == 1
+    assert "`--output` should be a file to write" in capsys.readouterr().err
+    assert main(argv + ["-o", str(tmp_path / "d.npz"), "--algo", "SAC"]) == 1
+    assert "`algo` 'SAC' does not match" in capsys.readouterr().err
+    assert main(argv + ["-o", str(tmp_path / "d.npz"), "--algo", "a2c", "--episodes", "1",
+                        "-q"]) == 0  # A2C shares PPO's policy class  # fmt: skip
 
 
 def test_cli_needs_env_and_source(tmp_path, capsys):

@@ -57,3 +57,9 @@ def test_idle_needs_demo_actions_when_the_reward_reads_actions():
     with pytest.raises(ValueError, match="`demo_acts` is needed"):
         idle_scores(lambda o, a: o[:, 0], gym.make("Pendulum-v1"), np.zeros((2, 3)),
                     uses_action=True)  # fmt: skip
+
+
+@pytest.mark.parametrize("steps", [0, -1, 2.0, True])
+def test_idle_steps_must_be_a_positive_integer(steps):
+    with pytest.raises(ValueError, match=r"`steps` should be a positive integer"):
+        idle_scores(lambda o, a: o[:, 0], gym.make("Pendulum-v1"), np.zeros((2, 3)), steps=steps)

@@ -78,6 +78,10 @@ def test_install_bare_onnx(model_store, tmp_path):
     entry = store.install(onnx, env_id="HalfCheetah-v5")
     model_store.registered.append(entry.id)
     assert entry.card["max_episode_steps"] == 1000  # the base env's registered limit
+    with pytest.raises(ValueError, match=r"`env_id` 'HalfCheetahh-v5' \(--env, or the \.onnx"):
+        store.install(onnx, env_id="HalfCheetahh-v5")
+    with pytest.raises(ValueError, match=r"`model_id` \(--id\) should look like"):
+        store.install(onnx, env_id="HalfCheetah-v5", model_id="bad id")
     assert entry.id == "DREX-Model-v0"  # from the file's metadata
     assert entry.card["sha256"] == store.sha256_file(entry.model_path)
     other = store.install(onnx, env_id="HalfCheetah-v5", model_id="DREX-TestBare-v2")

@@ -49,7 +49,11 @@ def run(args: argparse.Namespace) -> int:
     """Run ``gym-drex bench``.
 
     Example:
-        >>> run(args)  # doctest: +SKIP
+        >>> from gym_drex.cli import build_parser
+        >>> run(build_parser().parse_args(["bench"]))
+        Traceback (most recent call last):
+        ...
+        ValueError: `grid` is required unless --report is given
     """
     from gym_drex.training import require_torch
     from gym_drex.training._mujoco import mujoco_warnings_once
@@ -58,6 +62,11 @@ def run(args: argparse.Namespace) -> int:
         from gym_drex.training.bench_report import write_report
 
         grids = [args.grid] if args.grid else None  # the planned cells, when given
+        toml = [r for r in args.report if str(r).endswith(".toml")]
+        if toml:  # `--report R.jsonl g.toml`: nargs="+" took the grid as a results file
+            raise ValueError(f"`--report` takes results JSONL files; {toml[0]!r} is a grid "
+                             f"file: give it before --report (gym-drex bench GRID --report "
+                             f"RESULTS)")  # fmt: skip
         with mujoco_warnings_once():  # reading a grid makes its envs once
             out = write_report(args.report, args.report_dir, grids=grids)
         print(f"wrote {out}")
@@ -72,6 +81,9 @@ def run(args: argparse.Namespace) -> int:
     with mujoco_warnings_once():
         grid = load_grid(args.grid)
     results = args.results or str(Path(args.grid).with_suffix(".jsonl"))
+    if Path(results).is_dir():
+        raise ValueError(f"`--results` should be a JSONL file to append to. Received "
+                         f"{results!r}, a folder")  # fmt: skip
 
     def log(msg: str) -> None:
         print(f"[bench {grid.name}] {msg}", file=sys.stderr, flush=True)

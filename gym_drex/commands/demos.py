@@ -67,11 +67,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="with --train-timesteps: stop once a deterministic evaluation reaches R",
     )
     p.add_argument(
-        "--eval-every", type=int, default=10_000, metavar="N", help="steps between evaluations"
-    )
+        "--eval-every", type=int, default=None, metavar="N",
+        help="with --train-timesteps: steps between evaluations (default 10000)",
+    )  # fmt: skip
     p.add_argument(
-        "--eval-episodes", type=int, default=3, metavar="K", help="episodes per evaluation"
-    )
+        "--eval-episodes", type=int, default=None, metavar="K",
+        help="with --train-timesteps: episodes per evaluation (default 3)",
+    )  # fmt: skip
     p.add_argument(
         "--ppo-kwargs",
         default=None,
@@ -151,12 +153,19 @@ def run(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace, demonstrators) -> int:  # noqa: ANN001
     if args.env is None and args.from_minari is None:
         raise ValueError("`ENV` is required with --policy and --train-timesteps")
-    if args.save_policy and args.train_timesteps is None:
-        raise ValueError("`--save-policy` only applies with --train-timesteps")
-    if args.target_return is not None and args.train_timesteps is None:
-        raise ValueError("`--target-return` only applies with --train-timesteps")
+    only_training = {"--save-policy": args.save_policy, "--target-return": args.target_return,
+                     "--ppo-kwargs": args.ppo_kwargs, "--eval-every": args.eval_every,
+                     "--eval-episodes": args.eval_episodes}  # fmt: skip
+    for flag, value in only_training.items():
+        if value is not None and args.train_timesteps is None:
+            raise ValueError(f"`{flag}` only applies with --train-timesteps")
+    if args.algo is not None and args.policy is None:
+        raise ValueError("`--algo` only applies with --policy")
     if args.episodes is not None and args.episodes < 1:
         raise ValueError(f"`--episodes` should be at least 1. Received {args.episodes}")
+    for flag, path in (("--output", args.output), ("--save-policy", args.save_policy)):
+        if path and Path(path).is_dir():
+            raise ValueError(f"`{flag}` should be a file to write. Received {path!r}, a folder")
     _check_free(args.output, "--output", args.force)
     if args.save_policy:
         _check_free(args.save_policy, "--save-policy", args.force)
@@ -164,8 +173,20 @@ def _run(args: argparse.Namespace, demonstrators) -> int:  # noqa: ANN001
 
     env_kwargs = parse_json_object(args.env_kwargs, "--env-kwargs")
     ppo_kwargs = parse_json_object(args.ppo_kwargs, "--ppo-kwargs")
+    if ppo_kwargs:
+        from gym_drex.training.rl import check_ppo_overrides
+
+        check_ppo_overrides(ppo_kwargs, "--ppo-kwargs")
     for module in args.env_module:
         importlib.import_module(module)
+    if args.env is not None and args.from_minari is None:  # before any training
+        import gymnasium as gym
+
+        try:
+            gym.make(args.env, **env_kwargs).close()
+        except TypeError as e:  # a kwarg the env does not take
+            raise ValueError(f"`--env-kwargs` {env_kwargs} should be keyword arguments "
+                             f"{args.env} takes: {e}") from None  # fmt: skip
     obs_dtype = _DTYPES[args.obs_dtype]
     say = (lambda *_: None) if args.quiet else print
 
@@ -183,8 +204,8 @@ def _run(args: argparse.Namespace, demonstrators) -> int:  # noqa: ANN001
                 seed=args.seed,
                 target_return=args.target_return,
                 env_kwargs=env_kwargs,
-                eval_every=args.eval_every,
-                eval_episodes=args.eval_episodes,
+                eval_every=10_000 if args.eval_every is None else args.eval_every,
+                eval_episodes=3 if args.eval_episodes is None else args.eval_episodes,
                 ppo_kwargs=ppo_kwargs,
             )
             # The demonstrators module's log (shown unless --quiet) says how long it trained.

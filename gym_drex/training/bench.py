@@ -12,6 +12,7 @@ Executors: ``local`` (a process pool, one torch thread per worker) and ``ray``
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import os
@@ -249,7 +250,21 @@ class Grid:
         return p if p.is_absolute() else Path(self.root) / p
 
 
-def load_grid(path: str | os.PathLike) -> Grid:
+def _check_env(env: str, where: str) -> Any:
+    """Make ``env`` once (a ``module:EnvId`` id imports its module); its action space."""
+    import gymnasium as gym
+
+    try:
+        made = gym.make(env)
+    except Exception as e:  # noqa: BLE001 - any failure to make it is the grid's error
+        raise ValueError(f"`envs` in {where}: {env!r} cannot be made: {e}") from None
+    try:
+        return made
+    finally:
+        made.close()
+
+
+def load_grid(path: str | os.PathLike, *, check_envs: bool = True) -> Grid:
     """Read a grid TOML file (see ``benchmarks/grids/``).
 
     Keys: ``name``, ``envs``, ``variants``, ``seeds`` and ``timesteps`` (required);
@@ -273,14 +288,28 @@ def load_grid(path: str | os.PathLike) -> Grid:
         >>> len(load_grid(p).cells())
         2
 
+    Args:
+        path: the grid file.
+        check_envs: make every env and read every demos file (does it exist, do its
+            spaces fit the env, can the noise types act on its actions). A report
+            (``gym-drex bench --report``) passes False: it renders results on a
+            machine that may lack the demos.
+
     Raises:
-        ValueError: for a missing or unknown key, a value of the wrong type, an unknown
-            variant or noise type, a ``[fit]`` option that FitConfig rejects, or an env
-            that needs demos (a non-oracle variant) without a ``[demos]`` file that exists.
-            Everything is checked here, so a mistake fails at once rather than hours into
-            the grid.
+        ValueError: for a missing or unknown key (the closest known one suggested), a
+            value of the wrong type, a repeated env, variant, noise type or seed, an
+            unknown variant or noise type, a ``[fit]`` option that FitConfig rejects,
+            an env that cannot be made, a noise type its actions cannot take, or an env
+            that needs demos (a non-oracle variant) without a ``[demos]`` file that
+            exists and fits it. Everything is checked here, so a mistake fails at once
+            rather than hours into the grid.
+        FileNotFoundError: if the grid file does not exist.
     """
+    import difflib
+
     path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"grid file {str(path)!r} does not exist")
     try:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
@@ -290,17 +319,38 @@ def load_grid(path: str | os.PathLike) -> Grid:
              "select_episodes", "ppo_seed_offset", "ppo_tries"}  # fmt: skip
     unknown = sorted(set(data) - known)
     if unknown:
-        raise ValueError(f"unknown key(s) {unknown} in {path.name}; known: {sorted(known)}")
+        near = difflib.get_close_matches(unknown[0], sorted(known), n=1)
+        hint = f" (did you mean `{near[0]}`?)" if near else ""
+        raise ValueError(f"unknown key(s) {unknown} in {path.name}{hint}; known: "
+                         f"{sorted(known)}")  # fmt: skip
+    if "name" in data and (not isinstance(data["name"], str) or not data["name"]):
+        raise ValueError(f"`name` in {path.name} should be a non-empty string. "
+                         f"Received {data['name']!r}")  # fmt: skip
     for key in ("envs", "variants", "seeds", "timesteps"):
         if key not in data:
             raise ValueError(f"`{key}` is missing from {path.name}")
+
+    def no_repeats(key: str, value: list) -> None:
+        repeated = sorted({v for v in value if value.count(v) > 1}, key=str)
+        if repeated:
+            raise ValueError(f"`{key}` in {path.name} should not repeat a value (each would "
+                             f"run the same cells again). Received {value!r}, repeating "
+                             f"{repeated}")  # fmt: skip
 
     def str_list(key: str, default: list[str] | None = None) -> list[str]:
         value = data.get(key, default)
         if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
             raise ValueError(f"`{key}` in {path.name} should be a non-empty list of strings. "
                              f"Received {value!r}")  # fmt: skip
+        no_repeats(key, value)
         return list(value)
+
+    def nonnegative_int(key: str) -> int:
+        value = data.get(key, 0)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise ValueError(f"`{key}` in {path.name} should be a non-negative integer. "
+                             f"Received {value!r}")  # fmt: skip
+        return value
 
     def positive_int(key: str, default: int | None = None) -> int:
         value = data.get(key, default)
@@ -314,14 +364,30 @@ def load_grid(path: str | os.PathLike) -> Grid:
     if bad:
         raise ValueError(f"`variants` in {path.name} should be among {VARIANTS}. Received {bad}")
     noise = str_list("noise", [PRESET_NOISE])
+    from gym_drex.training.config import NOISE_TYPES
+
+    bad = [n for n in noise if n not in (PRESET_NOISE, *NOISE_TYPES)]
+    if bad:
+        raise ValueError(f"`noise` in {path.name} should be among "
+                         f"{(PRESET_NOISE, *NOISE_TYPES)}. Received {bad}")  # fmt: skip
     seeds = data["seeds"]
     if (not isinstance(seeds, list) or not seeds
             or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds)):  # fmt: skip
         raise ValueError(f"`seeds` in {path.name} should be a non-empty list of integers. "
                          f"Received {seeds!r}")  # fmt: skip
+    no_repeats("seeds", seeds)
     for key in ("demos", "fit", "ppo_kwargs"):
         if not isinstance(data.get(key, {}), dict):
             raise ValueError(f"`{key}` in {path.name} should be a table ([{key}])")
+    from gym_drex.training.config import FitConfig
+
+    knobs = {f.name for f in dataclasses.fields(FitConfig)}
+    for key in data.get("fit", {}):  # checked for oracle-only grids too: it is fingerprinted
+        if key not in knobs:
+            near = difflib.get_close_matches(key, sorted(knobs), n=1)
+            hint = f"; did you mean `{near[0]}`?" if near else ""
+            raise ValueError(f"[fit] in {path.name}: unknown FitConfig knob `{key}`{hint} "
+                             f"(`gym-drex fit --help` lists them)")  # fmt: skip
     ppo = data.get("ppo", "zoo")
     if ppo not in PPO_SETTINGS:
         raise ValueError(f"`ppo` in {path.name} should be one of {PPO_SETTINGS}. "
@@ -347,7 +413,7 @@ def load_grid(path: str | os.PathLike) -> Grid:
         ppo_kwargs=dict(data.get("ppo_kwargs", {})),
         select_every=positive_int("select_every") if "select_every" in data else None,
         select_episodes=positive_int("select_episodes", 5),
-        ppo_seed_offset=positive_int("ppo_seed_offset") if "ppo_seed_offset" in data else 0,
+        ppo_seed_offset=nonnegative_int("ppo_seed_offset"),
         ppo_tries=positive_int("ppo_tries", 1),
     )
     if grid.ppo_kwargs:
@@ -370,11 +436,39 @@ def load_grid(path: str | os.PathLike) -> Grid:
                     raise ValueError(f"[fit] in {path.name}: {e}") from e
                 except ValueError as e:
                     raise ValueError(f"{path.name} ({variant}, noise {n!r}): {e}") from e
-        for env in envs:
-            demos = grid.demos_path(env)  # raises for a missing entry
-            if not demos.is_file():
-                raise ValueError(f"the demos for {env} in {path.name} do not exist: {demos}")
+    if not check_envs:
+        return grid
+    for env in envs:
+        made = _check_env(env, path.name)
+        explicit = [n for n in noise if n != PRESET_NOISE]
+        if fitted and not isinstance(made.action_space, _gym_box()) and set(explicit) - {"epsilon"}:
+            raise ValueError(
+                f"`noise` in {path.name}: {sorted(set(explicit) - {'epsilon'})} need a Box "
+                f"action space, and {env} has {type(made.action_space).__name__} actions "
+                f"(use 'epsilon' or 'preset')"
+            )
+        if not fitted:
+            continue
+        if env not in grid.demos:
+            raise ValueError(f"[demos] in {path.name} has no entry for {env!r} (the "
+                             f"{', '.join(fitted)} variant(s) fit from demos)")  # fmt: skip
+        demos = grid.demos_path(env)
+        if not demos.is_file():
+            raise ValueError(f"the demos for {env} in {path.name} do not exist: {demos}")
+        from gym_drex.demos import Demonstrations, DemonstrationsError
+
+        try:
+            Demonstrations.load(demos, env=made)
+        except DemonstrationsError as e:
+            raise ValueError(f"[demos] {env!r} in {path.name} ({demos}) does not fit the env: "
+                             f"{e}") from None  # fmt: skip
     return grid
+
+
+def _gym_box() -> type:
+    import gymnasium as gym
+
+    return gym.spaces.Box
 
 
 def done_cells(
@@ -729,7 +823,11 @@ def read_results(
     rows: dict[str, dict[str, Any]] = {}
     every: list[dict[str, Any]] = []
     for p in paths:
-        for line in Path(p).read_text().splitlines():
+        try:
+            text = Path(p).read_text(encoding="utf-8")
+        except UnicodeDecodeError as e:
+            raise ValueError(f"results file {str(p)!r} should be UTF-8 JSON lines: {e}") from None
+        for line in text.splitlines():
             try:
                 row = json.loads(line)
                 rows[row["cell"] + "@" + row.get("grid", "")] = row

@@ -99,11 +99,19 @@ def _read_rows(paths: Sequence[Path]) -> list[dict[str, Any]]:
 
     rows = []
     for row in read_results(paths, keep_all=True):
-        try:
-            str(row["cell"]), int(row["timesteps"]), float(row["train"]["eval"]["true_mean"])
+        try:  # every key the tables read off every line
+            ok = all(isinstance(row[k], str) for k in ("cell", "variant", "env_id"))
+            ok = ok and all(isinstance(row[k], int) for k in ("timesteps", "seed"))
+            ev = row["train"]["eval"]
+            float(ev["true_mean"]), int(ev["episodes"])
         except (KeyError, TypeError, ValueError):
             continue  # not a cell line
-        rows.append(row)
+        if ok:
+            rows.append(row)
+    if not rows:
+        names = ", ".join(f"`{p}`" for p in paths)
+        raise ValueError(f"`paths` ({names}) should hold finished cell lines of `gym-drex "
+                         f"bench`; none was found")  # fmt: skip
     return rows
 
 
@@ -119,29 +127,31 @@ def _last_per_cell(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def _find_grids(paths: Sequence[Path], names: Iterable[str]) -> tuple[list, list[str]]:
-    """Grid files named by the results, looked for beside them and in ../grids/."""
+    """Grid files named by the results, looked for beside them and in ../grids/; the
+    grids, and a note for each name without a grid file that loads."""
     from gym_drex.training.bench import load_grid
 
-    grids, missing = [], []
+    grids, notes = [], []
     for name in sorted(set(names)):
+        errors = []
         for p in paths:
             candidates = (p.parent / f"{name}.toml", p.parent.parent / "grids" / f"{name}.toml")
             found = next((c for c in candidates if c.is_file()), None)
             if found is not None:
                 try:
-                    grids.append(load_grid(found))
+                    grids.append(load_grid(found, check_envs=False))
                     break
-                except ValueError:
-                    continue
+                except ValueError as e:
+                    errors.append(f"`{found}` does not load: {e}")
         else:
-            missing.append(name)
-    return grids, missing
+            notes.append(f"`{name}`: " + ("; ".join(errors) if errors else "no grid file found"))
+    return grids, notes
 
 
 def _as_grid(g: Any):
     from gym_drex.training.bench import Grid, load_grid
 
-    return g if isinstance(g, Grid) else load_grid(g)
+    return g if isinstance(g, Grid) else load_grid(g, check_envs=False)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -568,21 +578,32 @@ def _missing(d: _Data, planned: set, grid_notes: list[str], lines: list[str]) ->
     lines.append("")
 
 
-def _superseded(rows: list[dict[str, Any]], configs: dict, lines: list[str]) -> None:
+def _superseded(
+    rows: list[tuple[dict[str, Any], str]], configs: dict, prints: dict, lines: list[str]
+) -> None:
     if not rows:
         return
-    lines += [f"## {_next_section(lines)}. Superseded results (fitted with earlier preset "
-              "defaults)", "",
-              "Not in the tables above; their cells run again with the current knobs.", "",
-              "| cell | true return | knobs that differ now (then -> now) |", "|---|---:|---|"]
+    lines += [f"## {_next_section(lines)}. Superseded results", "",
+              "Not in the tables above, and not taken as done by their grid: fitted with "
+              "earlier preset defaults (their cells run again with the current knobs), run "
+              "with other grid settings or demos (another fingerprint), or no longer "
+              "planned by their grid.", "",
+              "| cell | true return | why (then -> now) |", "|---|---:|---|"]  # fmt: skip
     from gym_drex.training.config import with_legacy_knobs
 
-    for r in sorted(rows, key=lambda r: (r["cell"], str(r.get("finished", "")))):
-        then = with_legacy_knobs((r.get("fit") or {}).get("config") or {})
-        now = configs.get((r["cell"], int(r["timesteps"]))) or {}
-        diff = ", ".join(f"{k} {then[k]} -> {now[k]}" for k in sorted(now)
-                         if k in then and then[k] != now[k])  # fmt: skip
-        lines.append(f"| `{r['cell']}` | {_score(r):.1f} | {diff} |")
+    for r, why in sorted(rows, key=lambda t: (t[0]["cell"], str(t[0].get("finished", "")))):
+        key = (r["cell"], int(r["timesteps"]))
+        if why == "knobs":
+            then = with_legacy_knobs((r.get("fit") or {}).get("config") or {})
+            now = configs.get(key) or {}
+            text = ", ".join(f"{k} {then[k]} -> {now[k]}" for k in sorted(now)
+                             if k in then and then[k] != now[k])  # fmt: skip
+        elif why == "fingerprint":
+            text = (f"grid settings or demos changed: fingerprint {r.get('fingerprint')} -> "
+                    f"{prints.get(key)}")  # fmt: skip
+        else:
+            text = f"not planned by grid `{r.get('grid')}` now"
+        lines.append(f"| `{r['cell']}` | {_score(r):.1f} | {text} |")
     lines.append("")
 
 
@@ -711,8 +732,7 @@ def write_report(
     if grids is None:
         found, missing = _find_grids(paths, names)
         if missing:
-            grid_notes.append("Grid file(s) not found for " + ", ".join(f"`{m}`" for m in missing)
-                              + ": their planned cells are unknown.")  # fmt: skip
+            grid_notes.append("Planned cells unknown for " + "; ".join(missing) + ".")
     else:
         found = [_as_grid(g) for g in grids]
     planned = {(c.env_id, c.variant, c.noise or "-", c.seed, g.timesteps)
@@ -748,11 +768,23 @@ def write_report(
         key = (r["cell"], int(r["timesteps"]))
         if key not in configs and r.get("fit"):
             configs[key] = _preset_config(r)
-    def live(r: dict[str, Any]) -> bool:
-        return config_matches(r, configs.get((r["cell"], int(r["timesteps"]))))
+    found_names = {g.name for g in found}
 
-    superseded = [r for r in rows if not live(r)]
-    rows = _last_per_cell(r for r in rows if live(r))
+    def why_not(r: dict[str, Any]) -> str | None:
+        """Why a line is out of the tables (None: it is in): as ``done_cells`` judges
+        it, so the tables show exactly the lines the grid would take as done."""
+        key = (r["cell"], int(r["timesteps"]))
+        if not config_matches(r, configs.get(key)):
+            return "knobs"
+        fp, now = r.get("fingerprint"), prints.get(key)
+        if fp is not None and now is not None and fp != now:
+            return "fingerprint"
+        if r.get("grid") in found_names and key not in prints:
+            return "unplanned"
+        return None
+
+    superseded = [(r, why) for r in rows if (why := why_not(r)) is not None]
+    rows = _last_per_cell(r for r in rows if why_not(r) is None)
     data = _Data(rows, planned)
 
     out_dir = Path(out_dir) if out_dir is not None else paths[0].parent
@@ -782,7 +814,7 @@ def write_report(
     _missing(data, planned, grid_notes, lines)
     _table_selected(data, lines)
     _table_ppo_tries(data, lines)
-    _superseded(superseded, configs, lines)
+    _superseded(superseded, configs, prints, lines)
 
     _plot(data, png_path)
     with atomic_write(md_path, "w") as f:

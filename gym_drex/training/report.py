@@ -126,6 +126,8 @@ def idle_scores(
         >>> s["demos"], s["zero_action_steps"], s["ratio"] == s["reset_pose"]
         (1.0, 10, True)
     """
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+        raise ValueError(f"`steps` should be a positive integer. Received {steps!r}")
     act_space = env.action_space
     if not isinstance(act_space, gym.spaces.Box):
         return None
