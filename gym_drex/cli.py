@@ -52,7 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of ``gym-drex``; returns the process exit status.
 
     Example:
-        >>> main(["models", "--help"])  # doctest: +SKIP
+        >>> main(["bench"])  # an error prints one line to stderr and returns 1
+        1
     """
     parser = build_parser()
     argv = sys.argv[1:] if argv is None else list(argv)

@@ -130,8 +130,11 @@ def run(args: argparse.Namespace) -> int:
     """Run ``gym-drex demos``; returns the exit status.
 
     Example:
-        >>> from gym_drex.cli import main
-        >>> main(["demos", "--help"])  # doctest: +SKIP
+        >>> from gym_drex.cli import build_parser
+        >>> run(build_parser().parse_args(["demos", "-o", "d.npz", "--policy", "p.zip"]))
+        Traceback (most recent call last):
+        ...
+        ValueError: `ENV` is required with --policy and --train-timesteps
     """
     from gym_drex import demonstrators
 

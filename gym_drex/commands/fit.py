@@ -184,7 +184,11 @@ def run(args: argparse.Namespace) -> int:
     """Run ``gym-drex fit``.
 
     Example:
-        >>> run(args)  # doctest: +SKIP
+        >>> from gym_drex.cli import build_parser
+        >>> run(build_parser().parse_args(["fit", "nowhere.npz", "-o", "out"]))
+        Traceback (most recent call last):
+        ...
+        FileNotFoundError: ...nowhere.npz...
     """
     import_env_modules(args.env_module)
     config = config_from_args(args)

@@ -71,7 +71,11 @@ def run(args: argparse.Namespace) -> int:
     """Run ``gym-drex train``.
 
     Example:
-        >>> run(args)  # doctest: +SKIP
+        >>> from gym_drex.cli import build_parser
+        >>> run(build_parser().parse_args(["train", "Pendulum-v1", "--workers", "2"]))
+        Traceback (most recent call last):
+        ...
+        ValueError: --workers 2 runs PPO tries side by side; it needs --ppo-tries 2 or more...
     """
     from gym_drex.commands.fit import import_env_modules, parse_env_kwargs, parse_json_object
 

@@ -72,7 +72,13 @@ def _box_actions(env_id: str) -> bool:
 
 @dataclass(frozen=True)
 class Cell:
-    """One grid cell; ``key`` identifies it in the results file."""
+    """One grid cell; ``key`` identifies it in the results file.
+
+    Example:
+        >>> c = Cell("Hopper-v5", "improved", "ou", 25)
+        >>> c.variant, c.key
+        ('improved', 'Hopper-v5/improved/ou/seed25')
+    """
 
     env_id: str
     variant: str
@@ -571,7 +577,13 @@ def run_cell(cell: Cell, grid: Grid, workdir: str, ppo_workers: int = 1) -> dict
     each (the result is the same as one after another).
 
     Example:
-        >>> run_cell(Cell("Pendulum-v1", "oracle", None, 0), grid, "runs")  # doctest: +SKIP
+        >>> import tempfile
+        >>> g = Grid(name="doc", envs=["Pendulum-v1"], variants=["oracle"], noise=[],
+        ...          seeds=[0], timesteps=64, demos={}, eval_episodes=1, ppo="sb3",
+        ...          ppo_kwargs={"n_steps": 32, "batch_size": 32})
+        >>> line = run_cell(g.cells()[0], g, tempfile.mkdtemp())
+        >>> line["cell"], line["train"]["eval"]["episodes"]
+        ('Pendulum-v1/oracle/-/seed0', 1)
     """
     import torch
 
@@ -711,7 +723,15 @@ def run_grid(
     (a rerun retries exactly those). An interrupt cancels the cells not yet started.
 
     Example:
-        >>> run_grid(load_grid("benchmarks/grids/table2.toml"), "r.jsonl")  # doctest: +SKIP
+        >>> import tempfile, pathlib
+        >>> d = pathlib.Path(tempfile.mkdtemp())
+        >>> g = Grid(name="doc", envs=["Pendulum-v1"], variants=["oracle"], noise=[],
+        ...          seeds=[0], timesteps=64, demos={}, eval_episodes=1, ppo="sb3",
+        ...          ppo_kwargs={"n_steps": 32, "batch_size": 32})
+        >>> [line["cell"] for line in run_grid(g, d / "r.jsonl", workers=1, workdir=d)]
+        ['Pendulum-v1/oracle/-/seed0']
+        >>> run_grid(g, d / "r.jsonl", workers=1, workdir=d)  # done: nothing runs again
+        []
     """
     if executor not in ("local", "ray"):
         raise ValueError(f"`executor` should be 'local' or 'ray'. Received {executor!r}")
