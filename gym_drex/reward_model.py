@@ -417,7 +417,7 @@ class RewardModel:
         array is allocated and no input is converted per call.
 
         Args:
-            obs: the flattened next observation, shape ``(obs_dim,)``.
+            obs: the flattened next observation, shape ``(obs_dim,)`` (or one ``(1, obs_dim)`` row).
             act: the flattened action, shape ``(act_dim,)``, when :attr:`uses_action`.
 
         Returns:
@@ -441,12 +441,12 @@ class RewardModel:
                     with np.errstate(over="ignore"):
                         self._raise_nonfinite(np.array([0]), np.array([value], np.float32))
                 return value
-        # Checked here, off the fast path: assignment alone would broadcast a scalar or a
-        # (1, obs_dim) array into the row, and turn None into NaN.
+        # Checked here, off the fast path: assignment alone would broadcast a scalar into
+        # the row and turn None into NaN. One (1, obs_dim) row is taken, as it always was.
         obs = _real_array(obs, "obs")
-        if obs.shape != (self.obs_dim,):
+        if obs.shape not in ((self.obs_dim,), (1, self.obs_dim)):
             raise ValueError(f"`obs` should have shape ({self.obs_dim},). Received {obs.shape}")
-        self._obs1[0] = obs
+        self._obs1[0] = obs.reshape(-1)
         if self._act_name is not None:
             if act is None:
                 raise ValueError(
@@ -454,11 +454,11 @@ class RewardModel:
                     f"(act_dim {self.act_dim}). Received None"
                 )
             act = _real_array(act, "act")
-            if act.shape != (self.act_dim,):
+            if act.shape not in ((self.act_dim,), (1, self.act_dim)):
                 raise ValueError(
                     f"`act` should have shape ({self.act_dim},). Received {act.shape}"
                 )
-            self._act1[0] = act
+            self._act1[0] = act.reshape(-1)
         if self._bound is not None:
             self._bound()
             value = float(self._out1.flat[0])

@@ -143,7 +143,7 @@ def test_reward_one_rejects_bad_obs(make_onnx, backend):
     with pytest.raises(ValueError, match=r"`obs` should have shape \(3,\)\. Received \(4,\)"):
         model.reward_one(np.zeros(4), act)
     # assignment into the row buffer would have broadcast these, or made None a NaN
-    for obs, found in [(1.0, r"\(\)"), (np.zeros((1, 3)), r"\(1, 3\)")]:
+    for obs, found in [(1.0, r"\(\)"), (np.zeros((2, 3)), r"\(2, 3\)")]:
         with pytest.raises(ValueError, match=rf"`obs` should have shape \(3,\)\. Received {found}"):
             model.reward_one(obs, act)
     with pytest.raises(ValueError, match=r"`obs` should be a real-valued array .* dtype object"):
