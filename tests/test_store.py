@@ -128,6 +128,14 @@ def test_install_refuses_foreign_id(model_store, tmp_path):
     assert store.find_models("user") == []
 
 
+def _run_python(python, model_store, code: str) -> str:
+    """Run ``code`` in a fresh interpreter that sees the test's store; its stdout."""
+    out = subprocess.run([python, "-c", code], env=model_store.env, capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    return out.stdout
+
+
 def _edit_card(folder, **changes):
     card = json.loads((folder / "card.json").read_text())
     card.update(changes)
@@ -162,14 +170,10 @@ def test_a_bad_card_in_the_store_is_skipped_not_fatal(model_store, python):
     _edit_card(model_store.models_dir / "bad", id="My Hopper")
     with pytest.warns(UserWarning, match=r"Skipping model folder .*bad.* Received 'My Hopper'"):
         assert [e.id for e in store.find_models("user")] == ["DREX-TestGood-v0"]
-    code = (
-        "import warnings; warnings.simplefilter('ignore'); import gymnasium as gym, gym_drex; "
-        "print(gym.make('DREX-TestGood-v0').spec.id)"
-    )
-    out = subprocess.run([python, "-c", code], env=model_store.env, capture_output=True,
-                         text=True, timeout=60)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip().splitlines()[-1] == "DREX-TestGood-v0"
+    out = _run_python(python, model_store, "import warnings; warnings.simplefilter('ignore'); "
+                      "import gymnasium as gym, gym_drex; "
+                      "print(gym.make('DREX-TestGood-v0').spec.id)")
+    assert out.strip().splitlines()[-1] == "DREX-TestGood-v0"
 
 
 def test_install_copies_what_a_link_names(model_store, src, tmp_path):
@@ -302,15 +306,8 @@ def test_cli_list_marks_a_shadowed_bundled_model(model_store, src, capsys, tmp_p
 
 
 def test_cli_models_imports_no_torch(model_store, python):
-    import subprocess
-
-    code = (
-        "import sys; from gym_drex.cli import main; main(['models', 'list']); "
-        "assert 'torch' not in sys.modules, 'torch imported'"
-    )
-    out = subprocess.run([python, "-c", code], env=model_store.env, capture_output=True,
-                         text=True, timeout=60)
-    assert out.returncode == 0, out.stderr
+    _run_python(python, model_store, "import sys; from gym_drex.cli import main; "
+                "main(['models', 'list']); assert 'torch' not in sys.modules, 'torch imported'")
 
 
 def test_sha256_file(tmp_path):
