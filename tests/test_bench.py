@@ -201,6 +201,7 @@ timesteps = 128
         ("ppo_seed_offset = -1\n" + BASE, r"`ppo_seed_offset` .* non-negative integer"),
     ],
 )
+@pytest.mark.filterwarnings("ignore:`env_id` in .* but the env checked against")  # CartPole case
 def test_load_grid_errors(tmp_path, body, match):
     with pytest.raises(ValueError, match=match):
         load_grid(_grid_file(tmp_path, body))
