@@ -917,3 +917,10 @@ def test_a_grid_cell_can_try_several_ppo_runs(tmp_path):
         load_grid(_grid_file(tmp_path, "ppo_tries = 0\n" + body))
     with pytest.raises(ValueError, match="`ppo_workers` should be a positive integer"):
         run_grid(grid, tmp_path / "q.jsonl", workdir=tmp_path / "runs", ppo_workers=0)
+
+
+def test_a_results_file_that_is_not_utf8_is_named(tmp_path):
+    bad = tmp_path / "r.jsonl"
+    bad.write_bytes(b'{"cell": "\xff\xfe"}\n')
+    with pytest.raises(ValueError, match=r"results file '.*r.jsonl' should be UTF-8 JSON lines"):
+        read_results([bad])

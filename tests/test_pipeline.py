@@ -448,6 +448,18 @@ def test_cli_misspelt_env_is_a_one_line_error(demos, tmp_path, capsys):
     assert err.startswith("gym-drex fit: error:") and "Pendulum" in err
 
 
+@pytest.mark.parametrize("flag, value, want", [
+    ("--clip", "abc", "`--clip` should be float or none. Received 'abc'"),
+    ("--reward-hidden", "2,x", "`--reward-hidden` should be comma-separated integers"),
+])  # fmt: skip
+def test_cli_knob_values_name_the_flag(tmp_path, capsys, flag, value, want):
+    from gym_drex.cli import main
+
+    with pytest.raises(SystemExit):  # argparse refuses the value before any work
+        main(["fit", "d.npz", "-o", str(tmp_path / "o"), flag, value])
+    assert want in capsys.readouterr().err
+
+
 def test_cli_fit_prints_the_tries(demos, tmp_path, capsys):
     """`gym-drex fit --fit-tries 2` names each try's seed and ratio, and the one kept."""
     from gym_drex.cli import main
