@@ -441,24 +441,14 @@ class RewardModel:
                     with np.errstate(over="ignore"):
                         self._raise_nonfinite(np.array([0]), np.array([value], np.float32))
                 return value
-        # Checked here, off the fast path: assignment alone would broadcast a scalar into
-        # the row and turn None into NaN. One (1, obs_dim) row is taken, as it always was.
-        obs = _real_array(obs, "obs")
-        if obs.shape not in ((self.obs_dim,), (1, self.obs_dim)):
-            raise ValueError(f"`obs` should have shape ({self.obs_dim},). Received {obs.shape}")
-        self._obs1[0] = obs.reshape(-1)
+        self._obs1[0] = _one_row(obs, "obs", self.obs_dim)
         if self._act_name is not None:
             if act is None:
                 raise ValueError(
                     f"`act` should be given: reward model {str(self.path)!r} uses actions "
                     f"(act_dim {self.act_dim}). Received None"
                 )
-            act = _real_array(act, "act")
-            if act.shape not in ((self.act_dim,), (1, self.act_dim)):
-                raise ValueError(
-                    f"`act` should have shape ({self.act_dim},). Received {act.shape}"
-                )
-            self._act1[0] = act.reshape(-1)
+            self._act1[0] = _one_row(act, "act", self.act_dim)
         if self._bound is not None:
             self._bound()
             value = float(self._out1.flat[0])
@@ -597,6 +587,21 @@ def _real_array(x: Any, name: str) -> np.ndarray:
             f"{arr.dtype}" + (f": {x!r:.80}" if arr.dtype.kind == "O" else "")
         )
     return arr
+
+
+def _one_row(x: Any, name: str, dim: int) -> np.ndarray:
+    """``x`` as one real row of ``dim`` values (shape ``(dim,)`` or ``(1, dim)``).
+
+    Assignment into a row buffer alone would broadcast a scalar and turn None into NaN.
+    The wrappers' case (a real 1-D array of the right size) costs three attribute reads:
+    this runs on every step of the single-env wrapper on onnxruntime.
+    """
+    if x.__class__ is np.ndarray and x.shape == (dim,) and x.dtype.kind in "biuf":
+        return x
+    arr = _real_array(x, name)
+    if arr.shape not in ((dim,), (1, dim)):
+        raise ValueError(f"`{name}` should have shape ({dim},). Received {arr.shape}")
+    return arr.reshape(dim)
 
 
 def _as_float(x: np.ndarray) -> np.ndarray:
