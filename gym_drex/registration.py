@@ -31,13 +31,17 @@ def _base_max_episode_steps(env_id: str, *, load: bool = False) -> int | None:
     """The base env's registered time limit (``module:EnvId`` ids too).
 
     With ``load`` false, no module is imported: a ``module:EnvId`` whose module is not
-    imported yet gives None. With ``load``, the module is imported first.
+    imported yet gives None. With ``load``, the module is imported first; one that
+    cannot be imported gives None too (``gym.make`` then says why).
     """
     module, _, name = env_id.rpartition(":")
     if module and load:
         import importlib
 
-        importlib.import_module(module)
+        try:
+            importlib.import_module(module)
+        except ImportError:
+            return None
     spec = gym.registry.get(name)
     return None if spec is None else spec.max_episode_steps
 
@@ -54,10 +58,7 @@ def _entry_max_episode_steps(entry: Any) -> int | None:
     if limit is None and entry.env_id.split(":")[-1] not in gym.registry:
         limit = entry.card.get("max_episode_steps")
         if limit is None and ":" in entry.env_id:
-            try:
-                limit = _base_max_episode_steps(entry.env_id, load=True)
-            except ImportError:  # the base env cannot be made either; gym.make says so
-                limit = None
+            limit = _base_max_episode_steps(entry.env_id, load=True)
     return limit
 
 

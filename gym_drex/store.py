@@ -365,6 +365,7 @@ def _model_root(folder: Path, source: Path) -> Path:
 def _card_for_bare_onnx(
     onnx_path: Path, env_id: str | None, model_id: str | None, source: Path
 ) -> dict:
+    from gym_drex.registration import _base_max_episode_steps
     from gym_drex.reward_model import RewardModel
 
     model = RewardModel.load(onnx_path)
@@ -382,7 +383,7 @@ def _card_for_bare_onnx(
         "id": model_id,
         "env_id": env_id,
         "env_kwargs": model.env_kwargs,
-        "max_episode_steps": _registered_limit(env_id),
+        "max_episode_steps": _base_max_episode_steps(env_id, load=True),
         "obs_space": model.obs_space,
         "act_space": model.act_space,
         "uses_action": model.uses_action,
@@ -393,16 +394,6 @@ def _card_for_bare_onnx(
         "gym_drex_version": model.metadata.get("gym_drex.version", __version__),
         "installed_from": onnx_path.name,
     }
-
-
-def _registered_limit(env_id: str) -> int | None:
-    """The registered time limit of ``env_id``, importing its module; None if unknown."""
-    from gym_drex.registration import _base_max_episode_steps
-
-    try:
-        return _base_max_episode_steps(env_id, load=True)
-    except ImportError:
-        return None
 
 
 def _default_id(env_id: str) -> str:

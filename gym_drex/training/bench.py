@@ -257,17 +257,16 @@ class Grid:
 
 
 def _check_env(env: str, where: str) -> Any:
-    """Make ``env`` once (a ``module:EnvId`` id imports its module); its action space."""
+    """``env`` made once and closed (a ``module:EnvId`` id imports its module), for its
+    spaces; a ValueError naming the grid file if it cannot be made."""
     import gymnasium as gym
 
     try:
         made = gym.make(env)
     except Exception as e:  # noqa: BLE001 - any failure to make it is the grid's error
         raise ValueError(f"`envs` in {where}: {env!r} cannot be made: {e}") from None
-    try:
-        return made
-    finally:
-        made.close()
+    made.close()
+    return made
 
 
 def load_grid(path: str | os.PathLike, *, check_envs: bool = True) -> Grid:
@@ -444,10 +443,12 @@ def load_grid(path: str | os.PathLike, *, check_envs: bool = True) -> Grid:
                     raise ValueError(f"{path.name} ({variant}, noise {n!r}): {e}") from e
     if not check_envs:
         return grid
+    from gymnasium.spaces import Box
+
     for env in envs:
         made = _check_env(env, path.name)
         explicit = [n for n in noise if n != PRESET_NOISE]
-        if fitted and not isinstance(made.action_space, _gym_box()) and set(explicit) - {"epsilon"}:
+        if fitted and set(explicit) - {"epsilon"} and not isinstance(made.action_space, Box):
             raise ValueError(
                 f"`noise` in {path.name}: {sorted(set(explicit) - {'epsilon'})} need a Box "
                 f"action space, and {env} has {type(made.action_space).__name__} actions "
@@ -469,12 +470,6 @@ def load_grid(path: str | os.PathLike, *, check_envs: bool = True) -> Grid:
             raise ValueError(f"[demos] {env!r} in {path.name} ({demos}) does not fit the env: "
                              f"{e}") from None  # fmt: skip
     return grid
-
-
-def _gym_box() -> type:
-    import gymnasium as gym
-
-    return gym.spaces.Box
 
 
 def done_cells(

@@ -783,8 +783,9 @@ def write_report(
             return "unplanned"
         return None
 
-    superseded = [(r, why) for r in rows if (why := why_not(r)) is not None]
-    rows = _last_per_cell(r for r in rows if why_not(r) is None)
+    judged = [(r, why_not(r)) for r in rows]
+    superseded = [(r, why) for r, why in judged if why is not None]
+    rows = _last_per_cell(r for r, why in judged if why is None)
     data = _Data(rows, planned)
 
     out_dir = Path(out_dir) if out_dir is not None else paths[0].parent
