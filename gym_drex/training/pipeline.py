@@ -639,11 +639,7 @@ def _still_rollouts(
     no reward, true or learned, is read. They join the bank, so they also enter the
     reward net's input standardisation (5 of 105 rollouts with the preset's counts).
     """
-    if config.use_action and not isinstance(act_space, gym.spaces.Box):
-        raise ValueError(
-            "`still_pose_level` with `use_action` needs a Box action space (zero actions "
-            f"mean holding still); {env_id} has {type(act_space).__name__} actions"
-        )
+    # fit() has refused use_action with a non-Box space before any work.
     env = gym.make(env_id, **env_kwargs)
     try:
         out = []
