@@ -2,9 +2,9 @@
 # Rebuilds every bundled reward model from the demos it was fit from.
 # Run from the repository root: bash models/rebuild.sh [name ...]
 # Each fit is seeded (seed 0), so a rebuild gives the same model.onnx (same sha256)
-# on the same library versions. The files here were fit on an earlier stack than
-# benchmarks/constraints.txt; on that one a rebuild gives other models (README,
-# "Seeded runs are reproducible").
+# on the same library versions and CPU kernels. The files here were fit with the
+# versions in benchmarks/constraints.txt on an earlier machine; on the current one a
+# rebuild gives other models (README, "Seeded runs are reproducible").
 set -euo pipefail
 build() {  # build NAME DEMOS [extra fit options...]
   local name=$1 demos=$2; shift 2

@@ -48,10 +48,12 @@ def test_fit_writes_a_complete_model_folder(fitted):
     # what a rerun needs to reproduce the model bit for bit (MuJoCo changes rollouts)
     import numpy as np
     import onnx
+    import torch
 
     assert report["versions"]["numpy"] == np.__version__
     assert report["versions"]["onnx"] == onnx.__version__
     assert {"gym_drex", "torch", "gymnasium", "python", "onnxruntime"} <= set(report["versions"])
+    assert report["versions"]["torch_cpu"] == torch.backends.cpu.get_cpu_capability()
 
 
 def test_fit_reports_what_the_reward_pays_for_doing_nothing(fitted, demos):

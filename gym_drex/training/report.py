@@ -218,14 +218,18 @@ def plot_report(
 
 def library_versions(*extra: str) -> dict[str, str]:
     """The versions a result depends on: gym_drex, gymnasium, numpy, torch, Python,
-    MuJoCo when installed, and the importable modules named in ``extra``.
+    MuJoCo when installed, the importable modules named in ``extra``, and
+    ``torch_cpu``, the instruction set of the CPU kernels torch dispatches to.
 
-    A seeded fit reproduces bit for bit on the same versions; another MuJoCo (4.0.1
-    against 4.1.0) simulates differently, so its rollouts and model differ.
+    A seeded fit reproduces bit for bit on the same versions and the same
+    ``torch_cpu``. Another MuJoCo (4.0.1 against 4.1.0) simulates differently, so
+    its rollouts and model differ; other CPU kernels (``ATEN_CPU_CAPABILITY=default``
+    against AVX2 on one machine) round differently, so behaviour cloning stops at
+    another epoch and the model differs too.
 
     Example:
         >>> v = library_versions("onnx")
-        >>> {"gym_drex", "numpy", "torch", "python", "onnx"} <= set(v)
+        >>> {"gym_drex", "numpy", "torch", "python", "onnx", "torch_cpu"} <= set(v)
         True
     """
     import importlib
@@ -237,7 +241,8 @@ def library_versions(*extra: str) -> dict[str, str]:
 
     out = {"gym_drex": gym_drex.__version__, "gymnasium": gym.__version__,
            "torch": torch.__version__, "numpy": np.__version__,
-           "python": platform.python_version()}  # fmt: skip
+           "python": platform.python_version(),
+           "torch_cpu": torch.backends.cpu.get_cpu_capability()}  # fmt: skip
     for name in ("mujoco", *extra):
         try:
             out[name] = str(importlib.import_module(name).__version__)
