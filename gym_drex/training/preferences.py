@@ -172,13 +172,17 @@ def preference_loss(
     clip this is T-REX's loss, ``-mean log sigmoid(V_i - V_j)``. The mixture is the one
     of Christiano et al. (2017); the source paper's printed Eq. 2 has ``eta * 0.5``
     outside the log, a typesetting slip. Clipping stops the gradient of pairs already
-    ranked by more than ``th``, which is the point: no single pair dominates.
+    ranked by more than ``th``, which is the point: no single pair dominates. The clip
+    is symmetric, so a pair mis-ranked by more than ``th`` gets no gradient either;
+    with ``eta > 0`` the loss is nearly flat out there anyway (it tends to
+    ``-log(eta / 2)``).
 
     Computed in log space (``logaddexp``), so it is finite for any input.
 
     Args:
         value_i, value_j: ``(B,)`` predicted values of the preferred and other snippet.
-        eta: probability that a label is wrong, in [0, 1).
+        eta: probability that a label is a coin flip, in [0, 1) (so a label is
+            wrong with probability ``eta / 2``).
         clip: threshold ``th``; None for no clipping.
 
     Example:
