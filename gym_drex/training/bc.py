@@ -16,7 +16,26 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
-__all__ = ["BCPolicy", "BCResult", "train_bc", "mlp"]
+__all__ = ["BCPolicy", "BCResult", "train_bc", "mlp", "input_stats"]
+
+
+def input_stats(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-dimension mean and scale for standardising the rows of ``x``.
+
+    The scale is the std plus 1e-6, except where a dimension does not move in ``x``
+    (std at most 1e-6), which gets scale 1: dividing by 1e-6 would turn any later
+    change of it (a contact force that was 0 in every rollout, say) into a jump of a
+    million standard deviations that nothing in training ever constrained.
+
+    Example:
+        >>> mean, scale = input_stats(np.array([[0.0, 5.0], [2.0, 5.0]], np.float32))
+        >>> mean.tolist(), scale.round(4).tolist()
+        ([1.0, 5.0], [1.0, 1.0])
+        >>> scale.dtype
+        dtype('float32')
+    """
+    std = x.std(0)
+    return x.mean(0), np.where(std > 1e-6, std + 1e-6, 1).astype(x.dtype)
 
 
 def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequential:
@@ -167,8 +186,7 @@ def train_bc(
     if n < 2:
         raise ValueError(f"behaviour cloning needs at least 2 transitions. Received {n}")
     obs = np.asarray(obs, np.float32).reshape(n, -1)
-    mean = obs.mean(0)
-    std = obs.std(0) + 1e-6
+    mean, std = input_stats(obs)
     policy = BCPolicy(obs_space, act_space, mean, std, hidden)
     discrete = policy.discrete
     if discrete:  # class indices 0..n-1, whatever the space's start

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from gym_drex.training.bc import mlp
+from gym_drex.training.bc import input_stats, mlp
 from gym_drex.training.preferences import Pairs, SnippetBank, discounted_sum, preference_loss
 
 __all__ = ["RewardNet", "RewardEnsemble", "RewardTrainResult", "train_reward"]
@@ -196,7 +196,7 @@ def train_reward(
         if bank.acts is not None:
             xa = np.concatenate([bank.acts[k, : bank.lengths[k]] for k in range(len(bank.lengths))])
             x = np.concatenate([x, xa], -1)
-        mean, std = x.mean(0), x.std(0) + 1e-6
+        mean, std = input_stats(x)
     model = RewardEnsemble(
         [
             RewardNet(obs_dim, act_dim, hidden=hidden, output=output, mean=mean, std=std)
