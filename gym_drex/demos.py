@@ -869,8 +869,21 @@ class Demonstrations:
         Raises:
             DemonstrationsError: if an episode is inconsistent.
         """
+        if isinstance(episodes, (Mapping, str, bytes)) or not hasattr(episodes, "__iter__"):
+            raise DemonstrationsError(
+                "`episodes` should be a list of episodes, each a dict with 'obs' and "
+                f"'acts'. Received {type(episodes).__name__}"
+                + (" (one episode? pass [episode])" if isinstance(episodes, Mapping) else "")
+            )
+        episodes = list(episodes)
         if not episodes:
             raise DemonstrationsError("`episodes` is empty; expected at least one episode")
+        for i, ep in enumerate(episodes):
+            if not isinstance(ep, Mapping):
+                raise DemonstrationsError(
+                    f"episode {i} should be a dict with 'obs' and 'acts'. Received "
+                    f"{type(ep).__name__}"
+                )
         space = kw.get("obs_space")
         if isinstance(space, spaces.Space):
             kw["obs_space"] = space_to_json(space)

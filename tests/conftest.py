@@ -6,6 +6,10 @@
 * ``model_store``: ``$GYM_DREX_HOME`` pointed at a temporary folder; ``.add(...)``
   writes a model folder into the user store, ``.register()`` registers what is there
   and unregisters it again after the test.
+
+With ``GYM_DREX_CI=1`` (set by ``.ci/run``, which installs every extra) a test that
+skips fails instead, so a broken extra or an unregistered bundled model cannot turn
+tests into silent skips. Doctests whose examples are all marked ``+SKIP`` still skip.
 """
 
 from __future__ import annotations
@@ -20,6 +24,17 @@ import pytest
 from gym_drex.testing import make_linear_model, write_model_folder
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    report = outcome.get_result()
+    if (report.skipped and os.environ.get("GYM_DREX_CI") == "1"
+            and not isinstance(item, pytest.DoctestItem)):  # fmt: skip
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else report.longrepr
+        report.outcome = "failed"
+        report.longrepr = f"skipped under GYM_DREX_CI=1, where nothing should skip: {reason}"
 
 
 @pytest.fixture

@@ -17,7 +17,7 @@ def test_presets_are_the_design_table():
     assert FitConfig() == imp
 
 
-def test_every_knob_can_be_set_alone():
+def test_every_knob_has_help_text_and_presets_take_overrides():
     for f in dataclasses.fields(FitConfig):
         assert f.metadata.get("help"), f"{f.name} has no help text"
     assert FitConfig.drex(eta=0.2).eta == 0.2 and FitConfig.drex(eta=0.2).gamma == 1.0

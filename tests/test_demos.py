@@ -447,6 +447,13 @@ def test_dict_observations_against_env():
 
 
 def test_from_episodes_errors():
+    ep = {"obs": np.zeros((2, 3)), "acts": [[0.0]]}
+    one = r"a list of episodes.*Received dict \(one episode\? pass \[episode\]\)"
+    with pytest.raises(DemonstrationsError, match=one):
+        Demonstrations.from_episodes("Pendulum-v1", ep)
+    with pytest.raises(DemonstrationsError, match="episode 1 should be a dict .* Received tuple"):
+        Demonstrations.from_episodes("Pendulum-v1", [ep, (ep["obs"], ep["acts"])])
+    assert Demonstrations.from_episodes("Pendulum-v1", (e for e in [ep, ep])).n_episodes == 2
     with pytest.raises(DemonstrationsError, match="`obs` of episode 0 has 2 rows, but its 2"):
         Demonstrations.from_episodes("Pendulum-v1", [{"obs": np.zeros((2, 3)), "acts": [[0], [0]]}])
     with pytest.raises(DemonstrationsError, match=r"`observations` \(did you mean `obs`\?\)"):

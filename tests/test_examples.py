@@ -61,6 +61,7 @@ def test_train_ppo_sb3(tmp_path):
     assert re.search(r"eval episode 0: learned return\s+-?\d.*true return\s+-?\d", out)
 
 
+@pytest.mark.expensive
 def test_fit_from_demos(tmp_path):  # ~25 s: a tiny fit, then 2048 PPO steps
     pytest.importorskip("stable_baselines3")
     out = run_example("fit_from_demos.py", tmp_path)

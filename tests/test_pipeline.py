@@ -417,6 +417,14 @@ def test_a_bad_model_id_is_refused_before_any_work(demos, tmp_path):
     assert not (tmp_path / "m").exists()
 
 
+def test_wrong_argument_types_are_named_before_any_work(demos, tmp_path):
+    with pytest.raises(TypeError, match=r"`config` should be a FitConfig .* str: 'improved'"):
+        gym_drex.fit(demos, config="improved", out_dir=tmp_path / "m")
+    with pytest.raises(TypeError, match=r"`demos` should be Demonstrations or .* Received int"):
+        gym_drex.fit(3, config=tiny_config())
+    assert not (tmp_path / "m").exists()
+
+
 class _MultiDiscretePendulum(gym.Wrapper):
     def __init__(self):
         super().__init__(gym.make("Pendulum-v1"))

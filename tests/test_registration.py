@@ -87,6 +87,15 @@ def test_reward_model_override(store, make_onnx):
         gym.make(CHEETAH, reward_model=str(make_onnx(obs_dim=3)))
 
 
+def test_a_bad_reward_model_override_names_the_argument(store, tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"`reward_model` should .*'nope' does not exist"):
+        gym.make(CHEETAH, reward_model="nope")
+    with pytest.raises(TypeError, match=r"`reward_model` should be .* Received int: 3"):
+        gym.make(CHEETAH, reward_model=3)
+    with pytest.raises(FileNotFoundError, match=r"`reward_model` should be"):
+        gym.make_vec(CHEETAH, 2, reward_model=str(tmp_path / "missing.onnx"))
+
+
 def test_misspelt_id_gets_gymnasium_suggestion(store):
     with pytest.raises(gym.error.NameNotFound, match=r"Did you mean: `DREX-TestCheetah`"):
         gym.make("DREX-TestCheetahh-v0")

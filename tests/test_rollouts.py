@@ -1,3 +1,4 @@
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -82,6 +83,6 @@ def test_more_noise_less_return_for_a_good_policy():
 
 
 def test_unknown_env_is_an_error():
-    with pytest.raises(Exception, match="HalfCheeta"):
+    with pytest.raises(gym.error.NameNotFound, match="HalfCheeta.*Did you mean: `HalfCheetah`"):
         collect_rollouts("HalfCheeta-v5", zeros(6), [0.0], noise="epsilon", horizon=5,
                          fixed_horizon=True, seed=0)  # fmt: skip

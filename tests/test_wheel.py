@@ -28,6 +28,8 @@ MAX_WHEEL_BYTES = 5 * 1024 * 1024  # "well under 10 MB"
 BUNDLED = sorted(p.name for p in (REPO_ROOT / "models").iterdir() if (p / "card.json").is_file())
 
 
+pytestmark = pytest.mark.expensive  # pip builds a wheel and installs it in a venv
+
 def _run(cmd: list[str], **kw) -> subprocess.CompletedProcess:
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, **kw)
     assert proc.returncode == 0, f"{cmd} failed:\n{proc.stdout}\n{proc.stderr}"

@@ -63,7 +63,7 @@ def test_bad_arguments(cheetah_model):
         LearnedRewardWrapper(gym.make("HalfCheetah-v5"), 3)
     with pytest.raises(ValueError, match=r"expects observations .*'Hopper-v5'"):
         LearnedRewardWrapper(gym.make("Hopper-v5"), cheetah_model)  # at make time
-    with pytest.raises(FileNotFoundError):
+    with pytest.raises(FileNotFoundError, match=r"none\.onnx' does not exist"):
         LearnedRewardWrapper(gym.make("Hopper-v5"), cheetah_model.with_name("none.onnx"))
 
 

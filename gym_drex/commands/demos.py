@@ -48,7 +48,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument("env", nargs="?", metavar="ENV", help="Gymnasium id (module:EnvId works too)")
     p.add_argument("-o", "--output", required=True, help="the demos.npz file to write")
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--policy", metavar="ZIP", help="a Stable-Baselines3 model zip to record")
+    src.add_argument(
+        "--policy",
+        metavar="ZIP",
+        help="a Stable-Baselines3 model zip to record (SB3's loader unpickles parts of "
+        "it: use only zips you trust)",
+    )
     src.add_argument(
         "--train-timesteps",
         type=int,

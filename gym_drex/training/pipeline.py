@@ -194,25 +194,38 @@ def fit(
         A :class:`FitResult`.
 
     Example:
-        >>> import tempfile, pathlib
+        >>> import pathlib, tempfile, gym_drex
         >>> cfg = FitConfig(noise_levels=3, rollouts_per_level=2, eval_rollouts_per_level=1,
         ...                 horizon=40, snippet_length=10, n_pairs=50, n_val_pairs=10,
         ...                 reward_hidden=(8,), bc_hidden=(8,), bc_max_epochs=2,
         ...                 reward_max_epochs=1)
+        >>> demos = pathlib.Path(gym_drex.__file__).parents[1] / "tests/data/pendulum_demos.npz"
         >>> out = pathlib.Path(tempfile.mkdtemp()) / "pendulum-model"
-        >>> result = fit("tests/data/pendulum_demos.npz", config=cfg, out_dir=out)
+        >>> result = fit(demos, config=cfg, out_dir=out)
         >>> sorted(p.name for p in result.out_dir.iterdir())
         ['card.json', 'model.onnx', 'report.json', 'report.png']
         >>> result.card["id"], result.predict(np.zeros((2, 3))).shape
         ('DREX-Pendulum-v0', (2,))
 
     Raises:
+        TypeError: if ``config`` is not a FitConfig, or ``demos`` neither
+            Demonstrations nor a path.
         FileExistsError: if ``out_dir`` exists and ``force`` is false, or it is not a
             model folder (checked first).
         gym_drex.demos.DemonstrationsError: if the demos do not fit the env.
         ValueError: if ``config.fit_tries`` > 1 and the env's actions are not a Box; if
             ``out_dir`` holds the demos file or is the working folder (force=True).
     """
+    if config is not None and not isinstance(config, FitConfig):
+        raise TypeError(
+            f"`config` should be a FitConfig (FitConfig.improved(), FitConfig.drex(), or "
+            f"FitConfig(...)) or None. Received {type(config).__name__}: {config!r:.80}"
+        )
+    if not isinstance(demos, (Demonstrations, str, os.PathLike)):
+        raise TypeError(
+            f"`demos` should be Demonstrations or the path of a demos.npz file. Received "
+            f"{type(demos).__name__}: {demos!r:.80}"
+        )
     config = config or FitConfig.improved()
     if model_id is not None:  # before any work: `models install` would refuse it after
         from gym_drex.store import _check_id
