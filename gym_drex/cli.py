@@ -5,8 +5,12 @@ and ``run(args) -> int``. Verb modules import nothing heavy at import time, so
 ``gym-drex --help`` and the runtime verbs (``models``) never load torch.
 
 Example:
-    >>> main(["--version"])  # doctest: +SKIP
-    gym-drex 0.1.0
+    >>> try:
+    ...     main(["--version"])
+    ... except SystemExit as e:  # argparse exits after printing the version
+    ...     print("exit status", e.code)
+    gym-drex ...
+    exit status 0
 """
 
 from __future__ import annotations
@@ -38,13 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"gym-drex {__version__}")
     sub = parser.add_subparsers(dest="verb", metavar="VERB")
     for verb in _VERBS:
-        try:
-            module = importlib.import_module(f"gym_drex.commands.{verb}")
-        except ModuleNotFoundError as e:  # a verb whose module is not written yet
-            if e.name != f"gym_drex.commands.{verb}":
-                raise
-            continue
-        module.add_parser(sub)
+        importlib.import_module(f"gym_drex.commands.{verb}").add_parser(sub)
     return parser
 
 

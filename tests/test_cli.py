@@ -1,0 +1,73 @@
+"""Tests for gym_drex.cli: the verbs, and how main() turns errors into exit statuses."""
+
+import argparse
+
+import gymnasium as gym
+import pytest
+
+from gym_drex import __version__, cli
+
+
+def test_every_verb_is_registered():
+    parser = cli.build_parser()
+    (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    assert tuple(sub.choices) == cli._VERBS == ("fit", "demos", "train", "bench", "models")
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"gym-drex {__version__}"
+
+
+def test_no_verb_prints_help_and_returns_2(capsys):
+    assert cli.main([]) == 2
+    assert "usage: gym-drex" in capsys.readouterr().out
+
+
+def _parser_with(exc):
+    def run(args):
+        raise exc
+
+    def build():
+        parser = argparse.ArgumentParser(prog="gym-drex")
+        sub = parser.add_subparsers(dest="verb")
+        sub.add_parser("boom").set_defaults(func=run)
+        return parser
+
+    return build
+
+
+@pytest.mark.parametrize(
+    "exc, status, err",
+    [
+        (KeyboardInterrupt(), 130, "gym-drex: interrupted; nothing was written"),
+        (ValueError("`x` should be 1. Received 2"), 1, "gym-drex boom: error: `x` should be 1"),
+        (FileExistsError("out exists"), 1, "gym-drex boom: error: out exists"),
+        (gym.error.NameNotFound("Environment `Nope` doesn't exist."), 1,
+         "gym-drex boom: error: Environment `Nope` doesn't exist."),
+    ],
+)  # fmt: skip
+def test_user_errors_are_one_line_with_a_status(monkeypatch, capsys, exc, status, err):
+    monkeypatch.setattr(cli, "build_parser", _parser_with(exc))
+    assert cli.main(["boom"]) == status
+    captured = capsys.readouterr().err
+    assert captured.startswith(err) and captured.count("\n") == 1
+
+
+def test_a_bug_keeps_its_traceback(monkeypatch):
+    monkeypatch.setattr(cli, "build_parser", _parser_with(RuntimeError("a bug")))
+    with pytest.raises(RuntimeError, match="a bug"):
+        cli.main(["boom"])
+
+
+def test_verbs_return_their_status(monkeypatch):
+    def build():
+        parser = argparse.ArgumentParser(prog="gym-drex")
+        sub = parser.add_subparsers(dest="verb")
+        sub.add_parser("ok").set_defaults(func=lambda args: None)
+        sub.add_parser("three").set_defaults(func=lambda args: 3)
+        return parser
+
+    monkeypatch.setattr(cli, "build_parser", build)
+    assert cli.main(["ok"]) == 0 and cli.main(["three"]) == 3
