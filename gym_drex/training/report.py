@@ -43,7 +43,7 @@ def spearman(x: np.ndarray, y: np.ndarray) -> float:
     """Spearman rank correlation (Pearson of the ranks, ties averaged).
 
     Example:
-        >>> spearman(np.array([1.0, 2, 3, 4]), np.array([1.0, 3, 2, 4]))
+        >>> round(spearman(np.array([1.0, 2, 3, 4]), np.array([1.0, 3, 2, 4])), 12)
         0.8
     """
     x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
