@@ -247,9 +247,10 @@ def train_demonstrator(
         The trained ``stable_baselines3.PPO`` model.
 
     Example:
-        >>> model = train_demonstrator("Pendulum-v1", timesteps=2048)  # doctest: +SKIP
-        >>> model.gym_drex_info["timesteps_trained"]  # doctest: +SKIP
-        2048
+        >>> model = train_demonstrator("Pendulum-v1", timesteps=64,
+        ...                            ppo_kwargs={"n_steps": 64, "batch_size": 32})
+        >>> model.gym_drex_info["timesteps_trained"]
+        64
 
     Raises:
         ImportError: without stable-baselines3 or torch (``pip install 'gym-drex[train]'``).

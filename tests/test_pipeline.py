@@ -417,6 +417,20 @@ def test_a_bad_model_id_is_refused_before_any_work(demos, tmp_path):
     assert not (tmp_path / "m").exists()
 
 
+def test_require_torch_names_the_extra(monkeypatch):
+    import importlib.util
+
+    from gym_drex.training import require_torch
+
+    real = importlib.util.find_spec
+    def find_spec(name, *args):
+        return None if name == "onnx" else real(name, *args)
+
+    monkeypatch.setattr(importlib.util, "find_spec", find_spec)
+    with pytest.raises(ImportError, match=r"needs onnx: pip install 'gym-drex\[train\]'"):
+        require_torch()
+
+
 def test_wrong_argument_types_are_named_before_any_work(demos, tmp_path):
     with pytest.raises(TypeError, match=r"`config` should be a FitConfig .* str: 'improved'"):
         gym_drex.fit(demos, config="improved", out_dir=tmp_path / "m")

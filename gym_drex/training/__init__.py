@@ -23,7 +23,8 @@ def require_torch() -> None:
     """Raise an ImportError naming the extra to install when torch is missing.
 
     Example:
-        >>> require_torch()  # torch is installed here
+        >>> require_torch() is None  # torch and onnx are installed here
+        True
     """
     import importlib.util
 

@@ -19,7 +19,17 @@ __all__ = ["MujocoWarning", "mujoco_warnings_once"]
 
 
 class MujocoWarning(UserWarning):
-    """A warning MuJoCo raised in its C code (model compilation, simulation)."""
+    """A warning MuJoCo raised in its C code (model compilation, simulation).
+
+    Example:
+        >>> import warnings
+        >>> with warnings.catch_warnings(record=True) as seen:
+        ...     warnings.simplefilter("always")
+        ...     warnings.filterwarnings("ignore", category=MujocoWarning)  # silences them
+        ...     warnings.warn("MuJoCo: settotalmass is deprecated", MujocoWarning)
+        >>> seen, issubclass(MujocoWarning, UserWarning)
+        ([], True)
+    """
 
 
 def _forward(message: str) -> None:

@@ -317,7 +317,15 @@ def evaluate_policy(
     ``obs_normalizer`` is the training VecNormalize (frozen) or None.
 
     Example:
-        >>> evaluate_policy(model, None, "HalfCheetah-v5", episodes=10, seed=0)  # doctest: +SKIP
+        >>> import pathlib, tempfile
+        >>> tiny = {"n_steps": 64, "batch_size": 32, "n_epochs": 1}  # a 64-step run
+        >>> out = pathlib.Path(tempfile.mkdtemp()) / "pendulum"
+        >>> _ = train_policy(resolve_target("Pendulum-v1"), timesteps=64, eval_episodes=1,
+        ...                  ppo="sb3", ppo_kwargs=tiny, save_policy=out)
+        >>> policy = load_trained_policy(out.with_suffix(".zip"))
+        >>> ev = evaluate_policy(policy, None, "Pendulum-v1", episodes=2, seed=0)
+        >>> ev["episodes"], ev["lengths"], sorted(ev)[-3:]
+        (2, [200, 200], ['true_mean', 'true_returns', 'true_std'])
     """
     from gym_drex.reward_model import RewardModel
     from gym_drex.training.rollouts import flatten_obs
@@ -522,8 +530,17 @@ class TrainedPolicy:
     statistics it was trained with; ``predict`` normalises as training did.
 
     Example:
-        >>> policy = load_trained_policy("runs/hopper.zip")  # doctest: +SKIP
-        >>> action, _ = policy.predict(obs, deterministic=True)  # doctest: +SKIP
+        >>> import pathlib, tempfile
+        >>> tiny = {"n_steps": 64, "batch_size": 32, "n_epochs": 1}  # a 64-step run
+        >>> out = pathlib.Path(tempfile.mkdtemp()) / "pendulum"
+        >>> _ = train_policy(resolve_target("Pendulum-v1"), timesteps=64, eval_episodes=1,
+        ...                  ppo="sb3", ppo_kwargs=tiny, save_policy=out)
+        >>> policy = load_trained_policy(out.with_suffix(".zip"))
+        >>> sorted(policy.obs_stats)  # SB3's defaults here normalise observations
+        ['clip_obs', 'epsilon', 'mean', 'var']
+        >>> action, _ = policy.predict(np.zeros(3, np.float32), deterministic=True)
+        >>> action.shape
+        (1,)
     """
 
     model: Any
@@ -557,7 +574,13 @@ class TrainedPolicy:
         """SB3's ``predict`` on the normalised ``obs``: ``(action, state)``.
 
         Example:
-            >>> action, _ = policy.predict(obs)  # doctest: +SKIP
+            >>> class Echo:  # any SB3-like model
+            ...     def predict(self, obs, deterministic=True):
+            ...         return obs, None
+            >>> stats = {"mean": np.array([1.0]), "var": np.array([4.0]),
+            ...          "epsilon": np.array(0.0), "clip_obs": np.array(10.0)}
+            >>> TrainedPolicy(Echo(), stats).predict(np.array([3.0]))[0]
+            array([1.], dtype=float32)
         """
         return self.model.predict(self.normalize_obs(obs), deterministic=deterministic)
 
@@ -570,8 +593,14 @@ def load_trained_policy(path: str | os.PathLike) -> TrainedPolicy:
     which runs cloudpickle on parts of it, so load only files you trust.
 
     Example:
-        >>> policy = load_trained_policy("runs/hopper.zip")  # doctest: +SKIP
-        >>> evaluate_policy(policy, None, "Hopper-v5", episodes=10, seed=10_000)  # doctest: +SKIP
+        >>> import pathlib, tempfile
+        >>> tiny = {"n_steps": 64, "batch_size": 32, "n_epochs": 1}  # a 64-step run
+        >>> out = pathlib.Path(tempfile.mkdtemp()) / "pendulum"
+        >>> _ = train_policy(resolve_target("Pendulum-v1"), timesteps=64, eval_episodes=1,
+        ...                  ppo="sb3", ppo_kwargs=tiny, save_policy=out)
+        >>> policy = load_trained_policy(out)  # ".zip" may be left out
+        >>> type(policy).__name__, type(policy.model).__name__
+        ('TrainedPolicy', 'PPO')
     """
     from gym_drex.demonstrators import load_policy
 
@@ -646,9 +675,11 @@ def train_policy(
     are the kept run's (its seed is ``ppo_tries["kept_seed"]``).
 
     Example:
-        >>> rec = train_policy(resolve_target("Pendulum-v1"), timesteps=256)  # doctest: +SKIP
-        >>> sorted(rec)[:3]  # doctest: +SKIP
-        ['env_id', 'env_kwargs', 'eval']
+        >>> tiny = {"n_steps": 64, "batch_size": 32, "n_epochs": 1}  # a 64-step run
+        >>> rec = train_policy(resolve_target("Pendulum-v1"), timesteps=64, eval_episodes=1,
+        ...                    ppo="sb3", ppo_kwargs=tiny)
+        >>> rec["eval"]["episodes"], rec["ppo"]["overrides"]["n_steps"], rec["ppo"]["normalize"]
+        (1, 64, {'norm_obs': True, 'norm_reward': True})
     """
     if not isinstance(target, Target):
         raise TypeError(f"`target` should be a Target, e.g. resolve_target({target!r}). "
