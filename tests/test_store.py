@@ -338,3 +338,11 @@ def test_readme_table_matches_the_bundled_cards():
         want = [round(m["demo_mean_return"]), round(m["pair_accuracy"], 3),
                 round(m["pearson"], 3), round(m["spearman"], 3), round(card["fit_time_s"])]
         assert shown == want, cells[0]
+        # column 7, r on oracle PPO play: the bundled model's row in its fidelity results
+        short = {"DREX-PointMaze_UMazeDense-v0": "pointmaze_umazedense"}.get(
+            cells[0].strip().strip("`"), card["env_id"].split("-")[0].lower())
+        fidelity = json.loads((Path(__file__).resolve().parents[1] / "benchmarks" / "results"
+                               / f"fidelity_{short}.json").read_text())  # fmt: skip
+        (row_f,) = [r for r in fidelity["rows"] if r["model"].startswith("models/")]
+        assert row_f["sha256"] == card["sha256"], f"{cells[0]}: fidelity scored another file"
+        assert number(cells[7]) == round(row_f["pearson"], 3), cells[0]
