@@ -417,6 +417,18 @@ def test_a_bad_model_id_is_refused_before_any_work(demos, tmp_path):
     assert not (tmp_path / "m").exists()
 
 
+def test_the_released_drex_knobs_run_end_to_end(demos):
+    cfg = tiny_config(ensemble_size=2, pairs_per_net=True, short_rollouts="whole",
+                      decay_biases=False, reward_weight_decay=0.02)  # fmt: skip
+    res = gym_drex.fit(demos, config=cfg)
+    assert res.report["pairs"] == {"train": 2 * cfg.n_pairs, "val": cfg.n_val_pairs}
+    knobs = {k: res.card["fit_config"][k] for k in ("pairs_per_net", "short_rollouts",
+                                                     "decay_biases")}  # fmt: skip
+    assert knobs == {"pairs_per_net": True, "short_rollouts": "whole", "decay_biases": False}
+    with pytest.raises(ValueError, match="`short_rollouts` should be 'drop' or 'whole'"):
+        tiny_config(short_rollouts="all")
+
+
 def test_require_torch_names_the_extra(monkeypatch):
     import importlib.util
 

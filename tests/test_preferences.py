@@ -104,3 +104,35 @@ def test_snippet_bank_uses_next_observations():
     snip, acts = bank.gather(np.array([0]), np.array([0]), 2)
     assert snip[0].tolist() == [[2, 3], [4, 5]]  # s_1, s_2: R(s'), not R(s)
     assert acts.shape == (1, 2, 1)
+
+
+def _rollout(n, level, value=0.0):
+    obs = np.full((n + 1, 2), value, np.float32)
+    return Rollout(obs, np.zeros((n, 1), np.float32), np.zeros(n), level, n)
+
+
+def test_short_rollouts_enter_whole_only_when_asked():
+    levels, lengths = np.array([0.0, 0.0, 0.9, 0.9]), np.array([30, 30, 30, 4])
+    kw = dict(n_pairs=400, snippet_length=10, margin=0.3)
+    drop = sample_pairs(levels, lengths, rng=np.random.default_rng(0), **kw)
+    assert 3 not in set(drop.rj.tolist())
+    whole = sample_pairs(levels, lengths, rng=np.random.default_rng(0), short="whole", **kw)
+    short = whole.rj == 3
+    assert short.any() and np.all(whole.sj[short] == 0)  # a short rollout starts at step 0
+    assert np.all(whole.sj[~short] <= 20)  # the others as before: starts in [0, 30 - 10]
+    # the default is the same draw as before the option existed
+    again = sample_pairs(levels, lengths, rng=np.random.default_rng(0), **kw)
+    assert np.array_equal(drop.si, again.si) and np.array_equal(drop.sj, again.sj)
+    with pytest.raises(ValueError, match="`short` should be 'drop' or 'whole'"):
+        sample_pairs(levels, lengths, rng=np.random.default_rng(0), short="keep", **kw)
+    with pytest.raises(ValueError, match="rollouts of at least 1 step"):
+        sample_pairs(levels, np.array([0, 0, 5, 5]), rng=np.random.default_rng(0),
+                     short="whole", **kw)  # fmt: skip
+
+
+def test_snippets_past_a_short_rollouts_end_are_masked():
+    bank = SnippetBank([_rollout(4, 0.0, 1.0), _rollout(3, 0.9, 2.0)])  # every rollout < 6
+    obs, _ = bank.gather(np.array([0, 1]), np.array([0, 0]), 6)
+    assert obs.shape == (2, 6, 2)  # indices past the padding are clamped, not out of range
+    mask = bank.mask(np.array([0, 1]), np.array([0, 0]), 6)
+    assert mask.sum(1).tolist() == [4, 3]

@@ -1,10 +1,11 @@
 """Tests for gym_drex.training.reward_net: the reward nets and their training."""
 
 import numpy as np
+import pytest
 import torch
 
-from gym_drex.training.preferences import SnippetBank, sample_pairs
-from gym_drex.training.reward_net import train_reward
+from gym_drex.training.preferences import Pairs, SnippetBank, sample_pairs
+from gym_drex.training.reward_net import RewardEnsemble, RewardNet, _pair_values, train_reward
 from gym_drex.training.rollouts import Rollout
 
 
@@ -56,3 +57,46 @@ def test_ensemble_members_train_from_their_own_initialisation():
     res = _train(bank, g, ensemble_size=3, hidden=(8,))
     w = [next(n.parameters()).detach().numpy() for n in res.reward.nets]
     assert len(w) == 3 and not np.allclose(w[0], w[1])
+
+
+def test_a_short_snippet_is_worth_the_steps_it_has():
+    rolls = [Rollout(np.full((n + 1, 1), 1.0, np.float32), np.zeros((n, 1)), np.zeros(n), lv, n)
+             for n, lv in ((20, 0.0), (5, 0.9))]  # fmt: skip
+    bank = SnippetBank(rolls)
+    net = RewardNet(1, hidden=(), output="linear")
+    with torch.no_grad():
+        net.net[0].weight.fill_(0.0)
+        net.net[0].bias.fill_(1.0)  # reward 1 a step
+    pairs = Pairs(np.array([0]), np.array([3]), np.array([1]), np.array([0]))
+    vi, vj = _pair_values(RewardEnsemble([net]), bank, pairs, 10, gamma=1.0)
+    assert (vi.item(), vj.item()) == (10.0, 5.0)  # D-REX's length signal, when asked for
+
+
+def test_each_net_can_train_on_its_own_pairs():
+    bank, g = _bank()
+    pk = dict(n_pairs=200, snippet_length=10, margin=0.3)
+    own = [sample_pairs(bank.levels, bank.lengths, rng=g, **pk) for _ in range(3)]
+    va = sample_pairs(bank.levels, bank.lengths, rng=g, **pk)
+    torch.manual_seed(0)
+    res = train_reward(bank, own, va, snippet_length=10, ensemble_size=3, hidden=(), lr=1e-2,
+                       max_epochs=5, patience=2, rng=g)  # fmt: skip
+    assert res.val_accuracy > 0.9
+    with pytest.raises(ValueError, match=r"`train_pairs` should be one Pairs or 3 \(one per net\)"):
+        train_reward(bank, own[:2], va, snippet_length=10, ensemble_size=3, rng=g)
+
+
+def test_decay_biases_false_leaves_the_biases_out_of_the_decay(monkeypatch):
+    seen = []
+    real = torch.optim.Adam
+
+    def adam(params, **kw):
+        opt = real(params, **kw)
+        seen.append([(len(grp["params"]), grp["weight_decay"]) for grp in opt.param_groups])
+        return opt
+
+    monkeypatch.setattr(torch.optim, "Adam", adam)
+    bank, g = _bank()
+    _train(bank, g, hidden=(8,), max_epochs=1, weight_decay=0.02)
+    _train(bank, g, hidden=(8,), max_epochs=1, weight_decay=0.02, decay_biases=False)
+    assert seen[0] == [(4, 0.02)]  # 2 weight matrices, 2 biases, one group
+    assert seen[1] == [(2, 0.02), (2, 0.0)]

@@ -132,6 +132,19 @@ class FitConfig:
     noise_margin: float = _f(
         0.3, "Least noise-level difference between the two rollouts of a pair."
     )
+    short_rollouts: Literal["drop", "whole"] = _f(
+        "drop",
+        "Rollouts shorter than snippet_length (falls within it, in variable-horizon mode): "
+        "drop leaves them out of the pairs; whole compares them whole, their sum over the "
+        "steps they have against a full snippet's, as D-REX's released code does. whole "
+        "gives the pairs the episode-length signal that fixed horizons remove.",
+    )
+    pairs_per_net: bool = _f(
+        False,
+        "With ensemble_size > 1, each net trains on its own n_pairs pairs, drawn in turn "
+        "(D-REX's released code draws a set per net); False: all nets see the same pairs. "
+        "Validation pairs are shared either way.",
+    )
     still_pose_level: float | None = _f(
         None,
         "Also rank the env's reset pose held still (zero actions) as rollouts_per_level "
@@ -199,6 +212,11 @@ class FitConfig:
         "Adam weight decay (L2) of the reward net (baseline: 1e-4). 0.1 keeps the linear "
         "net's tanh out of saturation, so better play still scores higher (README).",
     )
+    decay_biases: bool = _f(
+        True,
+        "Apply reward_weight_decay to the biases too. D-REX's L2 term (0.01 x the squared "
+        "weights, added to the loss) is reward_weight_decay=0.02 with decay_biases=False.",
+    )
     reward_batch_size: int = _f(64, "Pairs per reward-learning minibatch.")
     reward_max_epochs: int = _f(20, "Maximum reward-learning epochs over the training pairs.")
     reward_patience: int = _f(2, "Epochs without validation-loss improvement before stopping.")
@@ -228,7 +246,8 @@ class FitConfig:
         for name in int_fields:
             v = getattr(self, name)
             check(isinstance(v, int) and not isinstance(v, bool), name, "an integer")
-        for name in ("fixed_horizon", "normalize_input", "nonnegative", "use_action"):
+        for name in ("fixed_horizon", "normalize_input", "nonnegative", "use_action",
+                     "pairs_per_net", "decay_biases"):
             check(isinstance(getattr(self, name), bool), name, "True or False")
         float_fields = (
             "bc_lr", "bc_val_fraction", "max_noise", "noise_margin", "gamma", "eta",
@@ -250,6 +269,7 @@ class FitConfig:
         check(self.noise in NOISE_TYPES, "noise", f"one of {NOISE_TYPES}")
         check(self.output in ("tanh", "linear"), "output", "'tanh' or 'linear'")
         check(self.offset in OFFSET_RULES, "offset", f"one of {OFFSET_RULES}")
+        check(self.short_rollouts in ("drop", "whole"), "short_rollouts", "'drop' or 'whole'")
         check(0 <= self.eta < 1, "eta", "in [0, 1)")
         check(0 < self.gamma <= 1, "gamma", "in (0, 1]")
         check(self.clip is None or self.clip > 0, "clip", "positive or None")

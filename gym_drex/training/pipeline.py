@@ -38,7 +38,7 @@ from gym_drex.training.config import (
     offset_for_env,
 )
 from gym_drex.training.export import check_parity, to_onnx
-from gym_drex.training.preferences import SnippetBank, _flat_actions, sample_pairs
+from gym_drex.training.preferences import Pairs, SnippetBank, _flat_actions, sample_pairs
 from gym_drex.training.report import fidelity, idle_scores, library_versions, plot_report
 from gym_drex.training.reward_net import RewardEnsemble, _evaluate, train_reward
 from gym_drex.training.rollouts import (
@@ -513,7 +513,8 @@ def _fit_member(
             still = _still_rollouts(env_id, env_kwargs, config, act_space)
         bank = SnippetBank(rollouts + still, use_action=config.use_action, act_space=act_space)
         rng = np.random.default_rng([config.seed, 2])
-        pair_kw = dict(snippet_length=config.snippet_length, margin=config.noise_margin, rng=rng)
+        pair_kw = dict(snippet_length=config.snippet_length, margin=config.noise_margin, rng=rng,
+                       short=config.short_rollouts)  # fmt: skip
         # Validation pairs come from rollouts no training pair uses (the last rollout of
         # each level), so early stopping and the reported accuracy are out of sample.
         is_val = _validation_rollouts(len(bank.lengths), config.rollouts_per_level)
@@ -521,6 +522,11 @@ def _fit_member(
         lengths_va = np.where(is_val, bank.lengths, 0)
         train_pairs = sample_pairs(bank.levels, lengths_tr, n_pairs=config.n_pairs, **pair_kw)
         val_pairs = sample_pairs(bank.levels, lengths_va, n_pairs=config.n_val_pairs, **pair_kw)
+        if config.pairs_per_net and config.ensemble_size > 1:  # net 0 keeps the shared set
+            train_pairs = [train_pairs] + [
+                sample_pairs(bank.levels, lengths_tr, n_pairs=config.n_pairs, **pair_kw)
+                for _ in range(config.ensemble_size - 1)
+            ]
 
         # 4. Reward learning (T-REX loss with the improvements of FitConfig).
         bar.phase(f"{tag}3/4 reward learning", config.reward_max_epochs)
@@ -531,7 +537,7 @@ def _fit_member(
             eta=config.eta, clip=config.clip, lr=config.reward_lr,
             weight_decay=config.reward_weight_decay, batch_size=config.reward_batch_size,
             max_epochs=config.reward_max_epochs, patience=config.reward_patience,
-            min_delta=config.reward_min_delta,
+            min_delta=config.reward_min_delta, decay_biases=config.decay_biases,
             rng=np.random.default_rng([config.seed, 3]),
             progress=lambda e, row: bar.update(1, val_acc=f"{row['val_accuracy']:.3f}"),
         )  # fmt: skip
@@ -546,6 +552,8 @@ def _fit_member(
             learned.reward.offset.fill_(offset_info["value"])
         times["reward"] = time.perf_counter() - t
 
+    if isinstance(train_pairs, list):  # pairs_per_net: the report counts every net's pairs
+        train_pairs = Pairs.concat(train_pairs)
     return _Member(bc, rollouts, held_out, bank, train_pairs, val_pairs, learned, offset_info,
                    times)
 

@@ -67,10 +67,23 @@ class SnippetBank:
             >>> SnippetBank([r]).gather(np.array([0, 0]), np.array([0, 5]), 4)[0].shape
             (2, 4, 2)
         """
-        t = start[:, None] + np.arange(length)[None, :]
+        # a snippet of a rollout shorter than `length` runs into padding (see `mask`)
+        t = np.minimum(start[:, None] + np.arange(length)[None, :], self.obs.shape[1] - 1)
         obs = self.obs[rollout[:, None], t]
         acts = None if self.acts is None else self.acts[rollout[:, None], t]
         return obs, acts
+
+    def mask(self, rollout: np.ndarray, start: np.ndarray, length: int) -> np.ndarray:
+        """``(B, length)``: which steps of each snippet the rollout has (all of them,
+        unless it is shorter than ``length``; see ``short`` in :func:`sample_pairs`).
+
+        Example:
+            >>> r = Rollout(np.zeros((4, 2), np.float32), np.zeros((3, 1)), np.zeros(3), 0, 3)
+            >>> SnippetBank([r]).mask(np.array([0]), np.array([0]), 5).tolist()
+            [[True, True, True, False, False]]
+        """
+        t = start[:, None] + np.arange(length)[None, :]
+        return t < self.lengths[rollout][:, None]
 
 
 @dataclass(frozen=True)
@@ -99,6 +112,18 @@ class Pairs:
         """The pairs at ``idx`` (see the class example)."""
         return Pairs(self.ri[idx], self.si[idx], self.rj[idx], self.sj[idx])
 
+    @classmethod
+    def concat(cls, sets: list[Pairs]) -> Pairs:
+        """One set holding every set's pairs, in order.
+
+        Example:
+            >>> p = Pairs(np.array([0]), np.array([3]), np.array([2]), np.array([1]))
+            >>> len(Pairs.concat([p, p]))
+            2
+        """
+        keys = ("ri", "si", "rj", "sj")
+        return cls(*(np.concatenate([getattr(p, k) for p in sets]) for k in keys))
+
 
 def sample_pairs(
     levels: np.ndarray,
@@ -108,12 +133,15 @@ def sample_pairs(
     snippet_length: int,
     margin: float,
     rng: np.random.Generator,
+    short: str = "drop",
 ) -> Pairs:
     """Draw ``n_pairs`` equal-length snippet pairs from rollouts whose levels differ by
     at least ``margin``; the lower-noise snippet is labelled preferred (index ``i``).
 
     Start positions are uniform over each rollout's usable length. Rollouts shorter
-    than ``snippet_length`` are not used.
+    than ``snippet_length`` are not used (``short="drop"``), or enter whole from step 0
+    (``short="whole"``, as D-REX's released code does; :meth:`SnippetBank.mask` marks
+    the steps they lack). A length of 0 marks a rollout as unusable either way.
 
     Example:
         >>> p = sample_pairs(np.array([0.0, 0.5, 0.9]), np.array([100, 100, 100]),
@@ -125,22 +153,27 @@ def sample_pairs(
     Raises:
         ValueError: when no two usable rollouts are ``margin`` apart.
     """
+    if short not in ("drop", "whole"):
+        raise ValueError(f"`short` should be 'drop' or 'whole'. Received {short!r}")
     levels = np.asarray(levels, np.float64)
-    usable = np.flatnonzero(np.asarray(lengths) >= snippet_length)
+    lengths = np.asarray(lengths)
+    usable = np.flatnonzero(lengths >= (snippet_length if short == "drop" else 1))
     a, b = np.meshgrid(usable, usable, indexing="ij")
     diff = levels[b] - levels[a]
     ok = (diff > 0) & (diff >= margin - 1e-9)  # a strictly less noisy than b
     cand_i, cand_j = a[ok], b[ok]
     if len(cand_i) == 0:
+        need = (f"at least `snippet_length`={snippet_length} steps" if short == "drop"
+                else "at least 1 step")  # fmt: skip
         raise ValueError(
             f"no rollout pair has noise levels at least `noise_margin`={margin} apart among "
-            f"{len(usable)} rollouts of at least `snippet_length`={snippet_length} steps "
-            f"(lengths {sorted(set(np.asarray(lengths).tolist()))[:10]})"
+            f"{len(usable)} rollouts of {need} (lengths {sorted(set(lengths.tolist()))[:10]})"
         )
     pick = rng.integers(0, len(cand_i), size=n_pairs)
     ri, rj = cand_i[pick], cand_j[pick]
-    si = rng.integers(0, lengths[ri] - snippet_length + 1)
-    sj = rng.integers(0, lengths[rj] - snippet_length + 1)
+    # a short rollout (short="whole") starts at 0; for the others this is the same draw
+    si = rng.integers(0, np.maximum(lengths[ri] - snippet_length + 1, 1))
+    sj = rng.integers(0, np.maximum(lengths[rj] - snippet_length + 1, 1))
     return Pairs(ri, si, rj, sj)
 
 

@@ -119,16 +119,27 @@ class RewardTrainResult:
     history: list[dict]
 
 
-def _pair_values(model: RewardEnsemble, bank: SnippetBank, pairs: Pairs, length: int, gamma: float):
-    oi, ai = bank.gather(pairs.ri, pairs.si, length)
-    oj, aj = bank.gather(pairs.rj, pairs.sj, length)
+def _pair_values(model: RewardEnsemble, bank: SnippetBank, pairs: Pairs, length: int,
+                 gamma: float, member: int | None = None):  # fmt: skip
+    """Each member's (or only ``member``'s) discounted snippet values, ``(M, B)``."""
 
     def t(x):
         return None if x is None else torch.as_tensor(x)
 
-    ri = model.members(t(oi), t(ai))  # (M, B, L)
-    rj = model.members(t(oj), t(aj))
-    return discounted_sum(ri, gamma), discounted_sum(rj, gamma)  # (M, B)
+    def rewards(o, a):
+        if member is None:
+            return model.members(t(o), t(a))  # (M, B, L)
+        return model.nets[member](t(o), t(a))[None]
+
+    out = []
+    for r, st in ((pairs.ri, pairs.si), (pairs.rj, pairs.sj)):
+        o, a = bank.gather(r, st, length)
+        rew = rewards(o, a)
+        valid = bank.mask(r, st, length)
+        if not valid.all():  # a rollout shorter than the snippet: only its own steps count
+            rew = rew * torch.as_tensor(valid, dtype=rew.dtype)
+        out.append(discounted_sum(rew, gamma))
+    return out[0], out[1]
 
 
 def _evaluate(model, bank, pairs, length, gamma, eta, clip, batch=1024):
@@ -147,7 +158,7 @@ def _evaluate(model, bank, pairs, length, gamma, eta, clip, batch=1024):
 
 def train_reward(
     bank: SnippetBank,
-    train_pairs: Pairs,
+    train_pairs: Pairs | list[Pairs],
     val_pairs: Pairs,
     *,
     snippet_length: int,
@@ -164,13 +175,17 @@ def train_reward(
     max_epochs: int = 30,
     patience: int = 3,
     min_delta: float = 1e-6,
+    decay_biases: bool = True,
     rng: np.random.Generator,
     progress: Callable[[int, dict], None] | None = None,
 ) -> RewardTrainResult:
     """Fit the reward to the ranked pairs with Adam, keeping the best validation epoch.
 
     Input statistics for normalisation come from the observations in ``bank``
-    (rollouts of the cloned policy), never from rewards.
+    (rollouts of the cloned policy), never from rewards. ``train_pairs`` may be one
+    set for every net or a list of one set per net (``FitConfig.pairs_per_net``); the
+    validation pairs and the early stop are shared. ``decay_biases=False`` applies
+    ``weight_decay`` to the weight matrices only.
 
     Example:
         >>> from gym_drex.training.rollouts import Rollout
@@ -203,17 +218,40 @@ def train_reward(
             for _ in range(ensemble_size)
         ]
     )
-    opt = torch.optim.Adam(model.parameters(), lr=lr, weight_decay=weight_decay)
+    per_net = isinstance(train_pairs, list)
+    if per_net and len(train_pairs) != ensemble_size:
+        raise ValueError(f"`train_pairs` should be one Pairs or {ensemble_size} (one per net). "
+                         f"Received {len(train_pairs)}")  # fmt: skip
+    if decay_biases:
+        opt = torch.optim.Adam(model.parameters(), lr=lr, weight_decay=weight_decay)
+    else:
+        params = list(model.parameters())
+        groups = [{"params": [p for p in params if p.dim() > 1]},
+                  {"params": [p for p in params if p.dim() <= 1], "weight_decay": 0.0}]
+        opt = torch.optim.Adam(groups, lr=lr, weight_decay=weight_decay)
     best, best_state, bad, history = math.inf, None, 0, []
     epoch = 0
     for epoch in range(1, max_epochs + 1):
         model.train()
-        order = rng.permutation(len(train_pairs))
-        for s in range(0, len(order), batch_size):
-            sub = train_pairs.subset(order[s : s + batch_size])
-            vi, vj = _pair_values(model, bank, sub, snippet_length, gamma)
+        if per_net:
+            orders = [rng.permutation(len(p)) for p in train_pairs]
+            n_train = max(len(p) for p in train_pairs)
+        else:
+            order = rng.permutation(len(train_pairs))
+            n_train = len(order)
+        for s in range(0, n_train, batch_size):
             # Members are independent: the sum of their losses trains each on its own.
-            loss = sum(preference_loss(vi[m], vj[m], eta=eta, clip=clip) for m in range(len(vi)))
+            if per_net:
+                loss = 0.0
+                for m, (p, o) in enumerate(zip(train_pairs, orders, strict=True)):
+                    vi, vj = _pair_values(model, bank, p.subset(o[s : s + batch_size]),
+                                          snippet_length, gamma, member=m)  # fmt: skip
+                    loss = loss + preference_loss(vi[0], vj[0], eta=eta, clip=clip)
+            else:
+                sub = train_pairs.subset(order[s : s + batch_size])
+                vi, vj = _pair_values(model, bank, sub, snippet_length, gamma)
+                loss = sum(preference_loss(vi[m], vj[m], eta=eta, clip=clip)
+                           for m in range(len(vi)))  # fmt: skip
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -232,6 +270,8 @@ def train_reward(
     if best_state is not None:
         model.load_state_dict(best_state)
     model.eval()
+    if per_net:  # the accuracy of the ensemble on every net's training pairs
+        train_pairs = Pairs.concat(train_pairs)
     _, train_acc = _evaluate(model, bank, train_pairs, snippet_length, gamma, eta, clip)
     val_loss, val_acc = _evaluate(model, bank, val_pairs, snippet_length, gamma, eta, clip)
     return RewardTrainResult(model, train_acc, val_acc, val_loss, epoch, history)
