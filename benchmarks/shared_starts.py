@@ -95,7 +95,11 @@ def shared_starts(config, *, same_start_pairs: bool = False) -> Iterator[None]:
         wrapped = [_SharedStartEnv(e, k, per_level["now"]) for e, k in zip(envs, idx, strict=True)]
         return run_batch(wrapped, act, levels, idx, *rest)
 
-    def sample_same_start(levels, lengths, *, n_pairs, snippet_length, margin, rng):
+    def sample_same_start(levels, lengths, *, n_pairs, snippet_length, margin, rng,
+                          short="drop"):  # fmt: skip
+        if short != "drop":
+            raise ValueError("`same_start_pairs` compares snippets at equal times: it needs "
+                             f"`short_rollouts` 'drop'. Received {short!r}")  # fmt: skip
         levels, lengths = np.asarray(levels, np.float64), np.asarray(lengths)
         start_of = np.arange(len(levels)) % config.rollouts_per_level
         usable = np.flatnonzero(lengths >= snippet_length)
