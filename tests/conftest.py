@@ -26,15 +26,26 @@ from gym_drex.testing import make_linear_model, write_model_folder
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.hookimpl(hookwrapper=True)
-def pytest_runtest_makereport(item, call):
-    outcome = yield
-    report = outcome.get_result()
+def _fail_a_skip(report) -> None:
+    """Under GYM_DREX_CI=1, turn a skip (not an xfail) into a failure."""
     if (report.skipped and os.environ.get("GYM_DREX_CI") == "1"
-            and not isinstance(item, pytest.DoctestItem)):  # fmt: skip
+            and not hasattr(report, "wasxfail")):  # fmt: skip
         reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else report.longrepr
         report.outcome = "failed"
         report.longrepr = f"skipped under GYM_DREX_CI=1, where nothing should skip: {reason}"
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    if not isinstance(item, pytest.DoctestItem):  # all-+SKIP doctests may skip
+        _fail_a_skip(outcome.get_result())
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_make_collect_report(collector):
+    outcome = yield  # a module-level importorskip skips the module while collecting
+    _fail_a_skip(outcome.get_result())
 
 
 @pytest.fixture

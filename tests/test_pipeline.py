@@ -417,14 +417,51 @@ def test_a_bad_model_id_is_refused_before_any_work(demos, tmp_path):
     assert not (tmp_path / "m").exists()
 
 
-def test_the_released_drex_knobs_run_end_to_end(demos):
-    cfg = tiny_config(ensemble_size=2, pairs_per_net=True, short_rollouts="whole",
-                      decay_biases=False, reward_weight_decay=0.02)  # fmt: skip
-    res = gym_drex.fit(demos, config=cfg)
-    assert res.report["pairs"] == {"train": 2 * cfg.n_pairs, "val": cfg.n_val_pairs}
-    knobs = {k: res.card["fit_config"][k] for k in ("pairs_per_net", "short_rollouts",
-                                                     "decay_biases")}  # fmt: skip
-    assert knobs == {"pairs_per_net": True, "short_rollouts": "whole", "decay_biases": False}
+def _cartpole_demos():
+    """Random-action CartPole episodes: its rollouts fall within a few dozen steps."""
+    env, g, episodes = gym.make("CartPole-v1"), np.random.default_rng(0), []
+    for k in range(4):
+        obs, _ = env.reset(seed=k)
+        o, a, done = [obs], [], False
+        while not done:
+            a.append(int(g.integers(2)))
+            obs, _, term, trunc, _ = env.step(a[-1])
+            o.append(obs)
+            done = term or trunc
+        episodes.append({"obs": np.array(o), "acts": np.array(a)})
+    return gym_drex.Demonstrations.from_episodes("CartPole-v1", episodes)
+
+
+def test_the_released_drex_knobs_change_the_baseline_fit(monkeypatch):
+    demos = _cartpole_demos()
+    draws = []
+    real_sample = pipeline.sample_pairs
+
+    def counted(*args, **kw):
+        draws.append(kw["short"])
+        return real_sample(*args, **kw)
+
+    monkeypatch.setattr(pipeline, "sample_pairs", counted)
+    base = FitConfig.drex(noise_levels=4, rollouts_per_level=3, eval_rollouts_per_level=1,
+                          horizon=200, snippet_length=11, n_pairs=200, n_val_pairs=50,
+                          reward_hidden=(16,), bc_hidden=(16,), bc_max_epochs=5,
+                          reward_max_epochs=2, ensemble_size=2)  # fmt: skip
+
+    def fitted(**kw):
+        res = gym_drex.fit(demos, config=dataclasses.replace(base, **kw))
+        return res.card["sha256"], res.report
+
+    plain, plain_report = fitted()
+    whole, whole_report = fitted(short_rollouts="whole")
+    assert whole != plain  # CartPole's short rollouts now enter the pairs
+    assert draws == ["drop", "drop", "whole", "whole"]  # train and validation pairs
+    per_net, per_net_report = fitted(pairs_per_net=True)
+    assert len(draws) == 7  # train, validation, and a train set for the second net
+    assert per_net != plain and per_net_report["pairs"]["train"] == 2 * base.n_pairs
+    assert plain_report["pairs"]["train"] == base.n_pairs
+    no_bias_decay, _ = fitted(decay_biases=False, reward_weight_decay=0.02)
+    assert no_bias_decay not in (plain, fitted(reward_weight_decay=0.02)[0])
+    assert fitted()[0] == plain  # and the default stays what it was
     with pytest.raises(ValueError, match="`short_rollouts` should be 'drop' or 'whole'"):
         tiny_config(short_rollouts="all")
 

@@ -120,9 +120,10 @@ def test_short_rollouts_enter_whole_only_when_asked():
     short = whole.rj == 3
     assert short.any() and np.all(whole.sj[short] == 0)  # a short rollout starts at step 0
     assert np.all(whole.sj[~short] <= 20)  # the others as before: starts in [0, 30 - 10]
-    # the default is the same draw as before the option existed
-    again = sample_pairs(levels, lengths, rng=np.random.default_rng(0), **kw)
-    assert np.array_equal(drop.si, again.si) and np.array_equal(drop.sj, again.sj)
+    # the default is the draw made before the option existed (recorded at 6f93910)
+    old = sample_pairs(levels, lengths, rng=np.random.default_rng(0), **{**kw, "n_pairs": 6})
+    assert [old.ri.tolist(), old.si.tolist(), old.rj.tolist(), old.sj.tolist()] == [
+        [1, 1, 1, 0, 0, 0], [1, 0, 3, 17, 13, 19], [2, 2, 2, 2, 2, 2], [10, 12, 20, 15, 13, 11]]
     with pytest.raises(ValueError, match="`short` should be 'drop' or 'whole'"):
         sample_pairs(levels, lengths, rng=np.random.default_rng(0), short="keep", **kw)
     with pytest.raises(ValueError, match="rollouts of at least 1 step"):

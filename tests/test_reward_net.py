@@ -72,17 +72,30 @@ def test_a_short_snippet_is_worth_the_steps_it_has():
     assert (vi.item(), vj.item()) == (10.0, 5.0)  # D-REX's length signal, when asked for
 
 
-def test_each_net_can_train_on_its_own_pairs():
+def test_each_net_trains_on_its_own_pairs_only():
     bank, g = _bank()
     pk = dict(n_pairs=200, snippet_length=10, margin=0.3)
-    own = [sample_pairs(bank.levels, bank.lengths, rng=g, **pk) for _ in range(3)]
+    a, b, c, d = (sample_pairs(bank.levels, bank.lengths, rng=g, **pk) for _ in range(4))
     va = sample_pairs(bank.levels, bank.lengths, rng=g, **pk)
-    torch.manual_seed(0)
-    res = train_reward(bank, own, va, snippet_length=10, ensemble_size=3, hidden=(), lr=1e-2,
-                       max_epochs=5, patience=2, rng=g)  # fmt: skip
-    assert res.val_accuracy > 0.9
-    with pytest.raises(ValueError, match=r"`train_pairs` should be one Pairs or 3 \(one per net\)"):
-        train_reward(bank, own[:2], va, snippet_length=10, ensemble_size=3, rng=g)
+
+    def nets(sets):
+        torch.manual_seed(0)
+        res = train_reward(bank, sets, va, snippet_length=10, ensemble_size=3, hidden=(),
+                           lr=1e-2, max_epochs=5, patience=5,
+                           rng=np.random.default_rng(1))  # fmt: skip
+        assert res.val_accuracy > 0.9
+        return [torch.cat([p.detach().ravel() for p in n.parameters()]) for n in res.reward.nets]
+
+    abc, abd = nets([a, b, c]), nets([a, b, d])
+    # net k depends on set k alone: change the third set, and only the third net changes
+    assert torch.equal(abc[0], abd[0]) and torch.equal(abc[1], abd[1])
+    assert not torch.equal(abc[2], abd[2])
+    with pytest.raises(ValueError, match=r"one Pairs or 3 \(one per net\) of equal size. "
+                                         r"Received sizes \[200, 200\]"):
+        train_reward(bank, [a, b], va, snippet_length=10, ensemble_size=3, rng=g)
+    with pytest.raises(ValueError, match=r"Received sizes \[200, 200, 20\]"):
+        train_reward(bank, (a, b, c.subset(np.arange(20))), va, snippet_length=10,
+                     ensemble_size=3, rng=g)  # fmt: skip
 
 
 def test_decay_biases_false_leaves_the_biases_out_of_the_decay(monkeypatch):

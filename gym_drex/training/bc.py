@@ -34,6 +34,9 @@ def input_stats(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         >>> scale.dtype
         dtype('float32')
     """
+    x = np.asarray(x)
+    if not np.issubdtype(x.dtype, np.floating):
+        x = x.astype(np.float64)
     std = x.std(0)
     return x.mean(0), np.where(std > 1e-6, std + 1e-6, 1).astype(x.dtype)
 

@@ -121,6 +121,8 @@ class Pairs:
             >>> len(Pairs.concat([p, p]))
             2
         """
+        if not sets:
+            raise ValueError("`sets` should hold at least one Pairs. Received none")
         keys = ("ri", "si", "rj", "sj")
         return cls(*(np.concatenate([getattr(p, k) for p in sets]) for k in keys))
 

@@ -218,10 +218,12 @@ def train_reward(
             for _ in range(ensemble_size)
         ]
     )
-    per_net = isinstance(train_pairs, list)
-    if per_net and len(train_pairs) != ensemble_size:
-        raise ValueError(f"`train_pairs` should be one Pairs or {ensemble_size} (one per net). "
-                         f"Received {len(train_pairs)}")  # fmt: skip
+    per_net = isinstance(train_pairs, (list, tuple))
+    if per_net and (len(train_pairs) != ensemble_size
+                    or len({len(p) for p in train_pairs}) != 1):  # fmt: skip
+        sizes = [len(p) for p in train_pairs]
+        raise ValueError(f"`train_pairs` should be one Pairs or {ensemble_size} (one per net) "
+                         f"of equal size. Received sizes {sizes}")  # fmt: skip
     if decay_biases:
         opt = torch.optim.Adam(model.parameters(), lr=lr, weight_decay=weight_decay)
     else:
