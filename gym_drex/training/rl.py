@@ -317,13 +317,10 @@ def evaluate_policy(
     ``obs_normalizer`` is the training VecNormalize (frozen) or None.
 
     Example:
-        >>> import pathlib, tempfile
-        >>> tiny = {"n_steps": 64, "batch_size": 32, "n_epochs": 1}  # a 64-step run
-        >>> out = pathlib.Path(tempfile.mkdtemp()) / "pendulum"
-        >>> _ = train_policy(resolve_target("Pendulum-v1"), timesteps=64, eval_episodes=1,
-        ...                  ppo="sb3", ppo_kwargs=tiny, save_policy=out)
-        >>> policy = load_trained_policy(out.with_suffix(".zip"))
-        >>> ev = evaluate_policy(policy, None, "Pendulum-v1", episodes=2, seed=0)
+        >>> class Still:  # anything with SB3's predict: here, a zero torque
+        ...     def predict(self, obs, deterministic=True):
+        ...         return np.zeros(1, np.float32), None
+        >>> ev = evaluate_policy(Still(), None, "Pendulum-v1", episodes=2, seed=0)
         >>> ev["episodes"], ev["lengths"], sorted(ev)[-3:]
         (2, [200, 200], ['true_mean', 'true_returns', 'true_std'])
     """
@@ -530,17 +527,12 @@ class TrainedPolicy:
     statistics it was trained with; ``predict`` normalises as training did.
 
     Example:
-        >>> import pathlib, tempfile
-        >>> tiny = {"n_steps": 64, "batch_size": 32, "n_epochs": 1}  # a 64-step run
-        >>> out = pathlib.Path(tempfile.mkdtemp()) / "pendulum"
-        >>> _ = train_policy(resolve_target("Pendulum-v1"), timesteps=64, eval_episodes=1,
-        ...                  ppo="sb3", ppo_kwargs=tiny, save_policy=out)
-        >>> policy = load_trained_policy(out.with_suffix(".zip"))
-        >>> sorted(policy.obs_stats)  # SB3's defaults here normalise observations
-        ['clip_obs', 'epsilon', 'mean', 'var']
-        >>> action, _ = policy.predict(np.zeros(3, np.float32), deterministic=True)
-        >>> action.shape
-        (1,)
+        >>> stats = {"mean": np.array([1.0]), "var": np.array([4.0]),
+        ...          "epsilon": np.array(0.0), "clip_obs": np.array(10.0)}
+        >>> TrainedPolicy(model=None, obs_stats=stats).normalize_obs(np.array([5.0]))
+        array([2.], dtype=float32)
+
+        :func:`load_trained_policy` makes one from a saved run (its example trains one).
     """
 
     model: Any
@@ -599,8 +591,11 @@ def load_trained_policy(path: str | os.PathLike) -> TrainedPolicy:
         >>> _ = train_policy(resolve_target("Pendulum-v1"), timesteps=64, eval_episodes=1,
         ...                  ppo="sb3", ppo_kwargs=tiny, save_policy=out)
         >>> policy = load_trained_policy(out)  # ".zip" may be left out
-        >>> type(policy).__name__, type(policy.model).__name__
-        ('TrainedPolicy', 'PPO')
+        >>> type(policy.model).__name__, sorted(policy.obs_stats)  # SB3's VecNormalize stats
+        ('PPO', ['clip_obs', 'epsilon', 'mean', 'var'])
+        >>> action, _ = policy.predict(np.zeros(3, np.float32), deterministic=True)
+        >>> action.shape
+        (1,)
     """
     from gym_drex.demonstrators import load_policy
 
