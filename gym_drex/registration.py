@@ -95,34 +95,15 @@ def make_env(
             the path of something that exists (before any env is made).
         ValueError: if the model's observation space does not match the env's.
     """
-    from gym_drex.wrappers import LearnedRewardWrapper
+    from gym_drex.wrappers import LearnedRewardWrapper, _as_model
 
-    _check_reward_model(reward_model)
+    reward_model = _as_model(reward_model, "reward_model")  # before any env is made
     env = gym.make(base_env_id, **env_kwargs)
     try:
         return LearnedRewardWrapper(env, reward_model)
     except BaseException:
         env.close()
         raise
-
-
-def _check_reward_model(reward_model: Any) -> None:
-    """Name the caller's argument (``gym.make(id, reward_model=...)``) in its errors,
-    before any env is made."""
-    from gym_drex.reward_model import RewardModel
-
-    if isinstance(reward_model, RewardModel):
-        return
-    if not isinstance(reward_model, (str, os.PathLike)):
-        raise TypeError(
-            "`reward_model` should be a .onnx file, a model folder or a RewardModel. "
-            f"Received {type(reward_model).__name__}: {reward_model!r:.80}"
-        )
-    if not Path(reward_model).expanduser().exists():
-        raise FileNotFoundError(
-            "`reward_model` should be a .onnx file, a model folder or a RewardModel. "
-            f"{str(reward_model)!r} does not exist"
-        )
 
 
 def make_registered_env(*, base_env_id: str, reward_model: Any, **env_kwargs: Any) -> gym.Env:
@@ -191,7 +172,7 @@ def make_registered_vector_env(
         >>> envs.num_envs
         2
     """
-    from gym_drex.wrappers import LearnedRewardVectorWrapper
+    from gym_drex.wrappers import LearnedRewardVectorWrapper, _as_model
 
     if base_vectorization_mode not in ("sync", "async"):
         raise ValueError(
@@ -202,7 +183,7 @@ def make_registered_vector_env(
         raise TypeError(
             f"`base_vector_kwargs` should be a dict. Received {type(base_vector_kwargs).__name__}"
         )
-    _check_reward_model(reward_model)
+    reward_model = _as_model(reward_model, "reward_model")  # before any env is made
     envs = gym.make_vec(
         base_env_id,
         num_envs=num_envs,

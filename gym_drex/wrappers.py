@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 from functools import partial
+from pathlib import Path
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -26,15 +27,21 @@ __all__ = ["LearnedRewardWrapper", "LearnedRewardVectorWrapper"]
 ORIGINAL_REWARD_KEY = "original_env_rew"
 
 
-def _as_model(model: Any) -> RewardModel:
+def _as_model(model: Any, name: str = "model") -> RewardModel:
+    """``model`` loaded if it is a path; errors name the caller's argument ``name``."""
     if isinstance(model, RewardModel):
         return model
-    if isinstance(model, (str, os.PathLike)):
-        return RewardModel.load(model)
-    raise TypeError(
-        f"`model` should be a RewardModel or the path of a .onnx file or model folder. "
-        f"Received {type(model).__name__}"
-    )
+    if not isinstance(model, (str, os.PathLike)):
+        raise TypeError(
+            f"`{name}` should be a RewardModel or the path of a .onnx file or model folder. "
+            f"Received {type(model).__name__}: {model!r:.80}"
+        )
+    if not Path(model).expanduser().exists():
+        raise FileNotFoundError(
+            f"`{name}` should be a RewardModel or the path of a .onnx file or model folder. "
+            f"{str(model)!r} does not exist"
+        )
+    return RewardModel.load(model)
 
 
 def _flattener(space: spaces.Space):

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from gym_drex.training.config import SHORT_ROLLOUTS
 from gym_drex.training.rollouts import Rollout
 
 __all__ = ["Pairs", "sample_pairs", "discounted_sum", "preference_loss", "SnippetBank"]
@@ -155,7 +156,7 @@ def sample_pairs(
     Raises:
         ValueError: when no two usable rollouts are ``margin`` apart.
     """
-    if short not in ("drop", "whole"):
+    if short not in SHORT_ROLLOUTS:
         raise ValueError(f"`short` should be 'drop' or 'whole'. Received {short!r}")
     levels = np.asarray(levels, np.float64)
     lengths = np.asarray(lengths)
