@@ -237,7 +237,7 @@ def train_reward(
         model.train()
         if per_net:
             orders = [rng.permutation(len(p)) for p in train_pairs]
-            n_train = max(len(p) for p in train_pairs)
+            n_train = len(orders[0])  # the sets are of equal size (checked above)
         else:
             order = rng.permutation(len(train_pairs))
             n_train = len(order)
