@@ -419,17 +419,10 @@ def test_a_bad_model_id_is_refused_before_any_work(demos, tmp_path):
 
 def _cartpole_demos():
     """Random-action CartPole episodes: its rollouts fall within a few dozen steps."""
-    env, g, episodes = gym.make("CartPole-v1"), np.random.default_rng(0), []
-    for k in range(4):
-        obs, _ = env.reset(seed=k)
-        o, a, done = [obs], [], False
-        while not done:
-            a.append(int(g.integers(2)))
-            obs, _, term, trunc, _ = env.step(a[-1])
-            o.append(obs)
-            done = term or trunc
-        episodes.append({"obs": np.array(o), "acts": np.array(a)})
-    return gym_drex.Demonstrations.from_episodes("CartPole-v1", episodes)
+    from gym_drex.demonstrators import record
+
+    g = np.random.default_rng(0)
+    return record("CartPole-v1", lambda obs: int(g.integers(2)), n_episodes=4)
 
 
 def test_the_released_drex_knobs_change_the_baseline_fit(monkeypatch):
