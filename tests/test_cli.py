@@ -25,17 +25,24 @@ def test_no_verb_prints_help_and_returns_2(capsys):
     assert "usage: gym-drex" in capsys.readouterr().out
 
 
-def _parser_with(exc):
-    def run(args):
-        raise exc
+def _parser_with(**verbs):
+    """A build_parser stand-in whose verbs run the given functions."""
 
     def build():
         parser = argparse.ArgumentParser(prog="gym-drex")
         sub = parser.add_subparsers(dest="verb")
-        sub.add_parser("boom").set_defaults(func=run)
+        for name, func in verbs.items():
+            sub.add_parser(name).set_defaults(func=func)
         return parser
 
     return build
+
+
+def _raising(exc):
+    def run(args):
+        raise exc
+
+    return run
 
 
 @pytest.mark.parametrize(
@@ -49,25 +56,19 @@ def _parser_with(exc):
     ],
 )  # fmt: skip
 def test_user_errors_are_one_line_with_a_status(monkeypatch, capsys, exc, status, err):
-    monkeypatch.setattr(cli, "build_parser", _parser_with(exc))
+    monkeypatch.setattr(cli, "build_parser", _parser_with(boom=_raising(exc)))
     assert cli.main(["boom"]) == status
     captured = capsys.readouterr().err
     assert captured.startswith(err) and captured.count("\n") == 1
 
 
 def test_a_bug_keeps_its_traceback(monkeypatch):
-    monkeypatch.setattr(cli, "build_parser", _parser_with(RuntimeError("a bug")))
+    monkeypatch.setattr(cli, "build_parser", _parser_with(boom=_raising(RuntimeError("a bug"))))
     with pytest.raises(RuntimeError, match="a bug"):
         cli.main(["boom"])
 
 
 def test_verbs_return_their_status(monkeypatch):
-    def build():
-        parser = argparse.ArgumentParser(prog="gym-drex")
-        sub = parser.add_subparsers(dest="verb")
-        sub.add_parser("ok").set_defaults(func=lambda args: None)
-        sub.add_parser("three").set_defaults(func=lambda args: 3)
-        return parser
-
+    build = _parser_with(ok=lambda args: None, three=lambda args: 3)
     monkeypatch.setattr(cli, "build_parser", build)
     assert cli.main(["ok"]) == 0 and cli.main(["three"]) == 3
