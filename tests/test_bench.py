@@ -479,6 +479,17 @@ def test_cli_bench_tiny_is_resumable(tiny_run, tmp_path, capsys):
     assert main(["bench"]) == 1  # neither a grid nor --report
 
 
+def test_the_progress_line_leads_with_the_kept_policy():
+    """With selection on, a cell's line gives the kept policy's return, then the final's."""
+    from gym_drex.training.bench import _done_message
+
+    line = _row("Hopper-v5", "improved", "ou", 3, 1834.5)
+    assert _done_message(line).endswith(": true return 1834.5")
+    line["train"]["eval_selected"] = {"true_mean": 3281.6}
+    assert _done_message(line) == ("done Hopper-v5/improved/ou/seed3 in 910.0 s: "
+                                   "true return 3281.6 (kept), 1834.5 (final)")  # fmt: skip
+
+
 # --------------------------------------------------------------------------- report
 def _row(env, variant, noise, seed, score, *, grid="table2", steps=1_000_000,
          demo=(700.0, 800.0), node="vm"):  # fmt: skip

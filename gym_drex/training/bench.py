@@ -688,8 +688,19 @@ def _init_local_worker(parent: int) -> None:
 
 
 def _done_message(line: dict[str, Any]) -> str:
-    return (f"done {line['cell']} in {line['wall_s']} s: "
-            f"true return {line['train']['eval']['true_mean']:.1f}")  # fmt: skip
+    """One progress line for a finished cell: the kept policy's true return first.
+
+    With selection on (``select_every``), the cell's score is the kept policy's, so the
+    line leads with it and gives the final policy's beside it; printing only the final
+    one would misreport a cell whose last checkpoint fell.
+    """
+    train = line["train"]
+    final = train["eval"]["true_mean"]
+    head = f"done {line['cell']} in {line['wall_s']} s: "
+    if "eval_selected" not in train:
+        return head + f"true return {final:.1f}"
+    kept = train["eval_selected"]["true_mean"]
+    return head + f"true return {kept:.1f} (kept), {final:.1f} (final)"
 
 
 def run_grid(
