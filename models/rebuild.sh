@@ -4,7 +4,8 @@
 # Each fit is seeded (seed 0), so a rebuild gives the same model.onnx (same sha256)
 # on the same library versions and CPU kernels. The files here were fit with the
 # versions in benchmarks/constraints.txt on an earlier machine; on the current one a
-# rebuild gives other models (README, "Seeded runs are reproducible").
+# rebuild gives other models (README, "Seeded runs are reproducible"), except Ant's,
+# which was refit there (fa049a8d).
 set -euo pipefail
 build() {  # build NAME DEMOS [extra fit options...]
   local name=$1 demos=$2; shift 2
