@@ -18,9 +18,10 @@ run() { if [ ${#want[@]} -eq 0 ] || [[ " ${want[*]} " == *" $1 "* ]]; then build
 run halfcheetah benchmarks/demos/halfcheetah.npz
 run hopper benchmarks/demos/hopper.npz
 run walker2d benchmarks/demos/walker2d.npz
-# Ant keeps the +1 offset: with the absorbing one (the default) its reward correlated at
-# -0.64 on oracle play (0.74 with +1), and PPO on it reached -1226 at 200k steps (-27
-# with +1). The fit's guard does not catch this case (benchmarks/RESULTS.md).
+# Ant keeps the +1 offset: with the absorbing one (the default) its reward correlates at
+# -0.36 on oracle play (0.95 with +1), and before the standardisation fix PPO on it
+# reached -1226 at 200k steps (-27 with +1). The fit's guard does not catch this case
+# (benchmarks/RESULTS.md, "Ant: a refit after the standardisation fix").
 run ant benchmarks/demos/ant.npz --offset floor
 # Goal-conditioned: a linear reward cannot express distance to the goal (pair accuracy
 # 0.39 on held-out pairs), so this one keeps the 2x256 MLP.
