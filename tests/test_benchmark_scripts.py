@@ -323,3 +323,25 @@ def test_raised_offset_lift_start_is_the_package_rule(monkeypatch, capsys):
         raised_offset.main(["demos.npz", "-o", "out", "--lift-start", "--margin", "0.1"])
     assert e.value.code == 2
     assert "--margin is the package's 0.05 with --lift-start" in capsys.readouterr().err
+
+
+def test_old_input_scale_restores_the_earlier_rule_for_both_standardisations(monkeypatch):
+    """`old_input_scale.py` gives a dimension that does not move the scale 1e-6 (the
+    rule before the fix), in the BC policy's and the reward net's standardisation."""
+    import numpy as np
+
+    import gym_drex.training.bc as bc
+    import gym_drex.training.reward_net as reward_net
+
+    monkeypatch.syspath_prepend(str(BENCH))
+    import old_input_scale
+
+    x = np.array([[0.0, 5.0], [2.0, 5.0]], np.float32)
+    assert bc.input_stats(x)[1].tolist() == pytest.approx([1.0, 1.0])  # the current rule
+    mean, scale = old_input_scale.old_input_stats(x)
+    assert mean.tolist() == [1.0, 5.0] and scale.tolist() == pytest.approx([1.0, 1e-6])
+    # main() swaps the rule in where the fit reads it (undone after the test).
+    monkeypatch.setattr(bc, "input_stats", bc.input_stats)
+    monkeypatch.setattr(reward_net, "input_stats", reward_net.input_stats)
+    assert old_input_scale.main(["models", "list"]) == 0
+    assert bc.input_stats is reward_net.input_stats is old_input_scale.old_input_stats
