@@ -38,7 +38,8 @@ def noise_for_actions(noise: str, box_actions: bool) -> str:
 
 #: How the trained reward is shifted (``FitConfig.offset``).
 OFFSET_RULES = ("floor", "absorbing", "lifted")
-SHORT_ROLLOUTS = ("drop", "whole")  # see FitConfig.short_rollouts
+#: What a rollout shorter than a snippet does (``FitConfig.short_rollouts``).
+SHORT_ROLLOUTS = ("drop", "whole")
 #: The offset rules that read the rollouts' post-termination states.
 TERMINATION_RULES = ("absorbing", "lifted")
 #: Knobs added after results were recorded, with the value that reproduces what ran
@@ -270,7 +271,8 @@ class FitConfig:
         check(self.noise in NOISE_TYPES, "noise", f"one of {NOISE_TYPES}")
         check(self.output in ("tanh", "linear"), "output", "'tanh' or 'linear'")
         check(self.offset in OFFSET_RULES, "offset", f"one of {OFFSET_RULES}")
-        check(self.short_rollouts in SHORT_ROLLOUTS, "short_rollouts", "'drop' or 'whole'")
+        check(self.short_rollouts in SHORT_ROLLOUTS, "short_rollouts",
+              " or ".join(map(repr, SHORT_ROLLOUTS)))
         check(0 <= self.eta < 1, "eta", "in [0, 1)")
         check(0 < self.gamma <= 1, "gamma", "in (0, 1]")
         check(self.clip is None or self.clip > 0, "clip", "positive or None")

@@ -157,7 +157,8 @@ def sample_pairs(
         ValueError: when no two usable rollouts are ``margin`` apart.
     """
     if short not in SHORT_ROLLOUTS:
-        raise ValueError(f"`short` should be 'drop' or 'whole'. Received {short!r}")
+        raise ValueError(f"`short` should be {' or '.join(map(repr, SHORT_ROLLOUTS))}. "
+                         f"Received {short!r}")
     levels = np.asarray(levels, np.float64)
     lengths = np.asarray(lengths)
     usable = np.flatnonzero(lengths >= (snippet_length if short == "drop" else 1))
