@@ -150,6 +150,37 @@ def test_committed_grids_load():
         *map(fit_seeds, before))  # fmt: skip
 
 
+def test_the_later_hopper_grids_are_what_results_md_declares():
+    """The two-run grids on fresh seeds, and the baseline reruns closer to D-REX's code."""
+    same = ("envs", "variants", "noise", "timesteps", "eval_episodes", "ppo", "select_every",
+            "select_episodes", "ppo_tries", "ppo_seed_offset")  # fmt: skip
+    prior = load_grid(GRIDS / "hopper_still_ppotries_sb3_fresh.toml")
+    assert prior.fit == {"still_pose_level": 0.8} and prior.ppo_tries == 2
+    assert (prior.ppo, prior.select_every, prior.rescore_episodes) == ("sb3", 50_000, 0)
+    new = load_grid(GRIDS / "hopper_still_lifted_rescore_sb3_fresh.toml")
+    _assert_same_knobs(new, prior, same)
+    assert new.fit == {**prior.fit, "offset": "lifted"} and new.rescore_episodes == 10
+    assert new.seeds == list(range(45, 55))
+    # Fresh: no fit seed (fit tries included) of any other Hopper grid.
+    used = set()
+    for g in map(load_grid, GRIDS.glob("*.toml")):
+        if "Hopper-v5" in g.envs and g.name != new.name:
+            k = max(g.fit.get("n_fits", 1), g.fit.get("fit_tries", 1))
+            used |= {s + FIT_SEED_STRIDE * i for s in g.seeds for i in range(k)}
+    assert not set(new.seeds) & used
+    # The baseline with D-REX's three options: Table 2's drex cells, and table2_sb3's.
+    options = {"short_rollouts": "whole", "pairs_per_net": True, "reward_weight_decay": 0.02,
+               "decay_biases": False}  # fmt: skip
+    for name, like in (("table2_drex_released", "table2"),
+                       ("table2_drex_released_sb3", "table2_sb3")):  # fmt: skip
+        grid, base = load_grid(GRIDS / f"{name}.toml"), load_grid(GRIDS / f"{like}.toml")
+        assert grid.fit == options and grid.ppo == base.ppo
+        assert {c.key for c in grid.cells()} == {
+            c.key for c in base.cells() if c.variant == "drex"}  # fmt: skip
+        for c in grid.cells():
+            assert grid.fit_config(c) == {**base.fit_config(c), **options}
+
+
 def _assert_same_knobs(grid, like, knobs):
     for knob in knobs:
         assert getattr(grid, knob) == getattr(like, knob), knob
@@ -928,6 +959,36 @@ def test_a_grid_cell_can_try_several_ppo_runs(tmp_path):
         load_grid(_grid_file(tmp_path, "ppo_tries = 0\n" + body))
     with pytest.raises(ValueError, match="`ppo_workers` should be a positive integer"):
         run_grid(grid, tmp_path / "q.jsonl", workdir=tmp_path / "runs", ppo_workers=0)
+
+
+def test_a_grid_can_rescore_the_kept_policies(tmp_path):
+    """``rescore_episodes``: each run's kept policy scored again on other starts, which
+    the tries compare; in the fingerprint only when set; needs ``select_every``."""
+    body = ('name = "r"\nenvs = ["Pendulum-v1"]\nvariants = ["oracle"]\nppo = "sb3"\n'
+            "seeds = [3]\ntimesteps = 64\neval_episodes = 1\nselect_every = 32\n"
+            "select_episodes = 1\nppo_tries = 2\n[ppo_kwargs]\nn_steps = 32\n"
+            "batch_size = 32\n")  # fmt: skip
+    plain = load_grid(_grid_file(tmp_path, body))
+    grid_file = tmp_path / "rescore.toml"  # _grid_file rewrites g.toml below
+    grid_file.write_text("rescore_episodes = 2\n" + body)
+    grid = load_grid(grid_file)
+    cell = grid.cells()[0]
+    assert (plain.rescore_episodes, grid.rescore_episodes) == (0, 2)
+    assert grid.fingerprint(cell) != plain.fingerprint(cell)
+    assert load_grid(_grid_file(tmp_path, "rescore_episodes = 0\n" + body)).fingerprint(
+        cell) == plain.fingerprint(cell)  # fmt: skip
+    (line,) = run_grid(grid, tmp_path / "r.jsonl", workers=1, workdir=tmp_path / "runs")
+    tried = line["train"]["ppo_tries"]["tried"]
+    assert line["train"]["selection"]["rescore"]["episodes"] == 2
+    text = write_report([tmp_path / "r.jsonl"], tmp_path / "report", grids=[grid]).read_text()
+    assert "| rescore (other starts) |" in text
+    for t in tried:
+        assert f"| `{cell.key}` | {t['seed']} | {t['score']:.1f} | {t['rescore']:.1f} |" in text
+    with pytest.raises(ValueError, match="`rescore_episodes` in g.toml needs `select_every`"):
+        load_grid(_grid_file(tmp_path, "rescore_episodes = 2\n" + body.replace(
+            "select_every = 32\nselect_episodes = 1\nppo_tries = 2\n", "")))  # fmt: skip
+    with pytest.raises(ValueError, match="`rescore_episodes` in g.toml should be a non-negative"):
+        load_grid(_grid_file(tmp_path, "rescore_episodes = -1\n" + body))
 
 
 def test_a_results_file_that_is_not_utf8_is_named(tmp_path):

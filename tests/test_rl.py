@@ -271,6 +271,60 @@ def test_ppo_tries_keep_the_run_whose_kept_policy_scores_best(pendulum_model, tm
         t["true_mean"] for t in tries["tried"]]  # fmt: skip
 
 
+def test_rescoring_scores_the_kept_policy_on_other_starts(pendulum_model, tmp_path):
+    import drex_test_envs  # noqa: F401  (DrexTestNoisyPendulum-v0: Pendulum, noise reward)
+
+    from gym_drex.training.rl import RESCORE_SEED
+
+    kw = dict(timesteps=256, eval_episodes=2, ppo="sb3", seed=3, select_every=128,
+              select_episodes=2, ppo_kwargs={"n_steps": 128, "batch_size": 64})  # fmt: skip
+    target = resolve_target(str(pendulum_model))
+    plain = train_policy(target, **kw)
+    rec = train_policy(target, rescore_episodes=3, save_policy=tmp_path / "p", **kw)
+    # Rescoring draws no random numbers and comes after training: the run, its checks
+    # and both evaluations are the plain run's.
+    for key in ("eval", "eval_selected"):
+        assert rec[key] == plain[key]
+    assert rec["selection"]["history"] == plain["selection"]["history"]
+    rescore = rec["selection"]["rescore"]
+    assert rescore["episodes"] == 3 and len(rescore["returns"]) == 3
+    assert rescore["mean"] == pytest.approx(sum(rescore["returns"]) / 3, abs=1e-3)
+    assert rec["selection"]["env_steps"] == plain["selection"]["env_steps"] + 3 * 200
+    # Its episodes are the kept policy's on the training reward, from starts seeded
+    # RESCORE_SEED + seed + episode, which no check or evaluation used.
+    kept = load_trained_policy(tmp_path / "p.selected.zip")
+    again = evaluate_policy(kept, None, "Pendulum-v1", episodes=3, seed=RESCORE_SEED + 3,
+                            reward_model=str(pendulum_model))  # fmt: skip
+    assert rescore["returns"] == pytest.approx(again["learned_returns"], rel=1e-4)
+    assert again["learned_returns"][:2] != pytest.approx(rec["eval_selected"]["learned_returns"])
+    # With several runs the rescore chooses, and it reads no true reward either.
+    tries = train_policy(target, rescore_episodes=2, ppo_tries=2, **kw)["ppo_tries"]
+    noisy = train_policy(resolve_target(str(pendulum_model), env="DrexTestNoisyPendulum-v0"),
+                         rescore_episodes=2, ppo_tries=2, **kw)["ppo_tries"]  # fmt: skip
+    rescores = [t["rescore"] for t in tries["tried"]]
+    assert tries["kept_seed"] == [3, 1003][rescores.index(max(rescores))]
+    assert "rescore" in tries["rule"] and noisy["kept_seed"] == tries["kept_seed"]
+    assert [t["rescore"] for t in noisy["tried"]] == rescores
+    for t in tries["tried"]:
+        assert set(t) >= {"score", "rescore", "learned_mean_selected", "true_mean_selected"}
+
+
+def test_rescoring_arguments_are_checked(capsys):
+    t = resolve_target("Pendulum-v1")
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="`rescore_episodes` should be an integer of 0 or"):
+            train_policy(t, timesteps=64, select_every=32, rescore_episodes=bad)
+    with pytest.raises(ValueError, match="`rescore_episodes` = 2 needs `select_every`"):
+        train_policy(t, timesteps=64, rescore_episodes=2)
+    assert main(["train", "Pendulum-v1", "--timesteps", "64", "--eval-episodes", "1",
+                 "--ppo", "sb3", "--ppo-kwargs", '{"n_steps": 32, "batch_size": 32}',
+                 "--select-every", "32", "--select-episodes", "1", "--rescore-episodes", "1",
+                 "--ppo-tries", "2"]) == 0  # fmt: skip
+    text = capsys.readouterr().out
+    assert "rescored on 1 other starts: " in text
+    assert "PPO runs tried (training-reward rescore of each kept policy)" in text
+
+
 def test_ppo_tries_in_worker_processes_match_one_after_another(pendulum_model):
     kw = dict(timesteps=128, eval_episodes=1, ppo="sb3", seed=0, select_every=64,
               select_episodes=1, ppo_kwargs={"n_steps": 64, "batch_size": 64},

@@ -57,6 +57,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--select-episodes", type=int, default=5, metavar="K",
                    help="deterministic episodes per --select-every check")  # fmt: skip
     p.add_argument(
+        "--rescore-episodes", type=int, default=0, metavar="K",
+        help="after training, score the kept policy again on K episodes from starts no "
+        "check used; --ppo-tries then compares runs by that score (0: off; needs "
+        "--select-every)",
+    )  # fmt: skip
+    p.add_argument(
         "--ppo-tries", type=int, default=1, metavar="K",
         help="train K PPO runs (seeds seed, seed+1000, ...) and keep the one whose kept policy "
         "scores best on the training reward; needs --select-every",
@@ -96,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
                        ppo_kwargs=parse_json_object(args.ppo_kwargs, "--ppo-kwargs"),
                        select_every=args.select_every,
                        select_episodes=args.select_episodes,
+                       rescore_episodes=args.rescore_episodes,
                        ppo_tries=args.ppo_tries, workers=args.workers,
                        env_modules=args.env_module)  # fmt: skip
     ev = rec["eval"]
@@ -118,9 +125,10 @@ def run(args: argparse.Namespace) -> int:
 
 def _tries_line(rec: dict) -> str:
     tries = rec["ppo_tries"]
-    scores = ", ".join(f"seed {t['seed']}: {t['score']:.1f}" for t in tries["tried"])
+    key = "rescore" if "rescore" in tries["tried"][0] else "score"
+    scores = ", ".join(f"seed {t['seed']}: {t[key]:.1f}" for t in tries["tried"])
     return (
-        f"\nPPO runs tried (training-reward score of each kept policy): {scores}; "
+        f"\nPPO runs tried (training-reward {key} of each kept policy): {scores}; "
         f"kept seed {tries['kept_seed']} (the returns above are its)"
     )
 
@@ -129,5 +137,8 @@ def _selected_line(rec: dict) -> str:
     sel, ev = rec["selection"], rec["eval_selected"]
     return (
         f"\nkept the policy of step {sel['best_step']} (training-reward return "
-        f"{sel['best_mean']:.1f}): true return {ev['true_mean']:.1f} +- {ev['true_std']:.1f}"
+        f"{sel['best_mean']:.1f}"
+        + (f"; rescored on {sel['rescore']['episodes']} other starts: "
+           f"{sel['rescore']['mean']:.1f}" if "rescore" in sel else "")
+        + f"): true return {ev['true_mean']:.1f} +- {ev['true_std']:.1f}"
     )

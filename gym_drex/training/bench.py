@@ -125,6 +125,7 @@ class Grid:
     ppo_kwargs: dict[str, Any] = field(default_factory=dict)
     select_every: int | None = None
     select_episodes: int = 5
+    rescore_episodes: int = 0
     ppo_seed_offset: int = 0
     ppo_tries: int = 1
 
@@ -177,8 +178,8 @@ class Grid:
         """A short hash of what a cell's result depends on besides its key and budget:
         the ``[fit]`` table, the evaluation episodes, the PPO settings (when not the
         zoo's), the ``[ppo_kwargs]`` table (when not empty), the policy selection (when
-        on), the PPO seed offset (when not 0), the PPO tries (when more than 1) and the
-        demos file's contents.
+        on) and its rescoring (when on), the PPO seed offset (when not 0), the PPO
+        tries (when more than 1) and the demos file's contents.
 
         Example:
             >>> g = Grid(name="t", envs=["Pendulum-v1"], variants=["oracle"], noise=[],
@@ -195,6 +196,8 @@ class Grid:
             parts["ppo_kwargs"] = self.ppo_kwargs
         if self.select_every is not None:  # the same: lines without selection keep theirs
             parts["select"] = {"every": self.select_every, "episodes": self.select_episodes}
+        if self.rescore_episodes:  # the same: lines without rescoring keep theirs
+            parts["rescore_episodes"] = self.rescore_episodes
         if self.ppo_seed_offset:  # the same: lines with PPO seed = fit seed keep theirs
             parts["ppo_seed_offset"] = self.ppo_seed_offset
         if self.ppo_tries > 1:  # the same: lines with one PPO run keep theirs
@@ -279,7 +282,9 @@ def load_grid(path: str | os.PathLike, *, check_envs: bool = True) -> Grid:
     table of FitConfig knobs applied to every fitted cell, a ``[ppo_kwargs]`` table of
     PPO overrides, ``select_every`` / ``select_episodes`` (off / 5: keep the policy
     that scores best on the training reward too, see
-    :func:`~gym_drex.training.rl.train_policy`), ``ppo_seed_offset`` (0: PPO's seed
+    :func:`~gym_drex.training.rl.train_policy`), ``rescore_episodes`` (0; K: score the
+    kept policy again on K other starts, which ``ppo_tries`` then compares; needs
+    ``select_every``), ``ppo_seed_offset`` (0: PPO's seed
     is the cell's seed; N: seed + N, the same fits trained with other PPO seeds), and
     ``ppo_tries`` (1; K: K PPO runs a cell, one after another or ``ppo_workers`` of
     :func:`run_grid` at once, the best-scoring kept, see ``train_policy``; needs
@@ -321,7 +326,7 @@ def load_grid(path: str | os.PathLike, *, check_envs: bool = True) -> Grid:
         raise ValueError(f"{path.name} is not valid TOML: {e}") from e
     known = {"name", "envs", "variants", "noise", "seeds", "timesteps", "demos",
              "eval_episodes", "fit", "ppo", "ppo_kwargs", "select_every",
-             "select_episodes", "ppo_seed_offset", "ppo_tries"}  # fmt: skip
+             "select_episodes", "rescore_episodes", "ppo_seed_offset", "ppo_tries"}  # fmt: skip
     unknown = sorted(set(data) - known)
     if unknown:
         near = difflib.get_close_matches(unknown[0], sorted(known), n=1)
@@ -400,6 +405,9 @@ def load_grid(path: str | os.PathLike, *, check_envs: bool = True) -> Grid:
     if "select_episodes" in data and "select_every" not in data:
         raise ValueError(f"`select_episodes` in {path.name} needs `select_every` (how often "
                          f"to check); it has none")  # fmt: skip
+    if "rescore_episodes" in data and "select_every" not in data:
+        raise ValueError(f"`rescore_episodes` in {path.name} needs `select_every` (it "
+                         f"rescores the policy selection kept); it has none")  # fmt: skip
     if "ppo_tries" in data and "select_every" not in data:
         raise ValueError(f"`ppo_tries` in {path.name} needs `select_every` (the runs are "
                          f"compared by their selection scores); it has none")  # fmt: skip
@@ -418,6 +426,7 @@ def load_grid(path: str | os.PathLike, *, check_envs: bool = True) -> Grid:
         ppo_kwargs=dict(data.get("ppo_kwargs", {})),
         select_every=positive_int("select_every") if "select_every" in data else None,
         select_episodes=positive_int("select_episodes", 5),
+        rescore_episodes=nonnegative_int("rescore_episodes"),
         ppo_seed_offset=nonnegative_int("ppo_seed_offset"),
         ppo_tries=positive_int("ppo_tries", 1),
     )
@@ -607,6 +616,7 @@ def run_cell(cell: Cell, grid: Grid, workdir: str, ppo_workers: int = 1) -> dict
                           eval_episodes=grid.eval_episodes, ppo=grid.ppo,
                           ppo_kwargs=grid.ppo_kwargs, select_every=grid.select_every,
                           select_episodes=grid.select_episodes,
+                          rescore_episodes=grid.rescore_episodes,
                           ppo_tries=grid.ppo_tries, workers=ppo_workers)  # fmt: skip
     return {
         "cell": cell.key,

@@ -539,21 +539,27 @@ def _table_selected(d: _Data, lines: list[str]) -> None:
 def _table_ppo_tries(d: _Data, lines: list[str]) -> None:
     """Cells that tried several PPO runs: each run's score and true returns."""
     intro = ("These cells trained several PPO runs and kept the one whose kept policy "
-             "scored best on the training reward (the score below); the tables above use "
+             "scored best on the training reward (the score below, or its rescore on other "
+             "starts where that column is shown); the tables above use "
              "that run. Every run's true returns are shown for the record: they were "
              "computed after the choice and did not enter it.")  # fmt: skip
     rows = _section_rows(d, lines, "ppo_tries", "PPO runs tried", intro)
     if not rows:
         return
+    # Runs rescored on other starts (`rescore_episodes`) were compared by that score.
+    rescored = any("rescore" in t for r in rows for t in r["train"]["ppo_tries"]["tried"])
     body = []
     for r in rows:
         tries = r["train"]["ppo_tries"]
         for t in tries["tried"]:
             body.append([f"`{r['cell']}`", str(t["seed"]), _num(t["score"], 1),
+                         *([_num(t.get("rescore"), 1)] if rescored else []),
                          _num(t["true_mean"]), _num(t["true_mean_selected"]),
                          "kept" if t["seed"] == tries["kept_seed"] else ""])  # fmt: skip
-    lines += _table(["cell", "PPO seed", "training-reward score", "final policy",
-                     "kept policy", "run"], body, align="lrrrrl")  # fmt: skip
+    lines += _table(["cell", "PPO seed", "training-reward score",
+                     *(["rescore (other starts)"] if rescored else []), "final policy",
+                     "kept policy", "run"], body,
+                    align="lrr" + "r" * rescored + "rrl")  # fmt: skip
     lines.append("")
 
 

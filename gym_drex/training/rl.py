@@ -380,6 +380,13 @@ def _check_eval_env(target: Target) -> None:
         standard.close()
 
 
+#: Reset seeds of the episodes that score a policy, each plus the run's score seed and
+#: the episode's index: the true-reward evaluation, the selection checks, and the kept
+#: policy's rescoring (``train_policy(rescore_episodes=K)``); apart for fewer than
+#: 10,000 episodes.
+EVAL_SEED, SELECT_SEED, RESCORE_SEED = 10_000, 20_000, 30_000
+
+
 def _selection_callback(target: Target, every: int, episodes: int, seed: int, venv: Any):
     """An SB3 callback that keeps the policy with the best return on the training reward.
 
@@ -409,6 +416,7 @@ def _selection_callback(target: Target, every: int, episodes: int, seed: int, ve
             self.seconds = 0.0
             self.env_steps = 0
             self.env = target.make()
+            self.rescored: dict[str, Any] | None = None
 
         def _on_rollout_start(self) -> None:
             # A rollout starts right after an update: the policy checked is the one
@@ -427,7 +435,7 @@ def _selection_callback(target: Target, every: int, episodes: int, seed: int, ve
             returns = []
             for ep in range(episodes):
                 ret = 0.0
-                for _, _, r in _play(self.model, normalizer, self.env, 20_000 + seed + ep):
+                for _, _, r in _play(self.model, normalizer, self.env, SELECT_SEED + seed + ep):
                     ret += float(r)
                     self.env_steps += 1
                 returns.append(ret)
@@ -442,6 +450,24 @@ def _selection_callback(target: Target, every: int, episodes: int, seed: int, ve
         def finish(self) -> None:
             """Score the final policy (the one after the last update) too."""
             self.check()
+
+        def rescore(self, k: int) -> None:
+            """Score the loaded policy (the kept one, see ``restore_best``) again on
+            ``k`` episodes whose starts no check used (the kept score is the best of
+            many on the same starts, so it runs high)."""
+            t = time.perf_counter()
+            returns = []
+            for ep in range(k):
+                ret = 0.0
+                for _, _, r in _play(self.model, normalizer, self.env, RESCORE_SEED + seed + ep):
+                    ret += float(r)
+                    self.env_steps += 1
+                returns.append(round(ret, 4))
+            self.rescored = {"episodes": k, "mean": round(float(np.mean(returns)), 4),
+                             "returns": returns}  # fmt: skip
+            self.seconds += time.perf_counter() - t
+
+        def close(self) -> None:
             self.env.close()
 
         def restore_best(self) -> None:
@@ -457,6 +483,7 @@ def _selection_callback(target: Target, every: int, episodes: int, seed: int, ve
                           "one for the oracle), deterministic policy",
                     "every": every, "episodes": episodes, "history": self.history,
                     "best_step": step, "best_mean": round(mean, 4),
+                    **({} if self.rescored is None else {"rescore": self.rescored}),
                     "env_steps": self.env_steps, "seconds": round(self.seconds, 2)}  # fmt: skip
 
     return KeepBest()
@@ -476,6 +503,22 @@ def check_positive_int(value: Any, name: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise ValueError(f"`{name}` should be a positive integer. Received {value!r}")
     return value
+
+
+def check_nonnegative_int(value: Any, name: str) -> int:
+    """``value`` if it is an integer of 0 or more (not a bool), else a ValueError naming it.
+
+    Example:
+        >>> check_nonnegative_int(0, "rescore_episodes")
+        0
+    """
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f"`{name}` should be an integer of 0 or more. Received {value!r}")
+    return value
+
+
+def _mean_or_none(values: list[float] | None) -> float | None:
+    return None if values is None else round(float(np.mean(values)), 4)
 
 
 def policy_paths(save_policy: str | os.PathLike) -> dict[str, Path]:
@@ -629,6 +672,7 @@ def train_policy(
     ppo_kwargs: dict[str, Any] | None = None,
     select_every: int | None = None,
     select_episodes: int = 5,
+    rescore_episodes: int = 0,
     ppo_tries: int = 1,
     workers: int = 1,
     env_modules: tuple[str, ...] | list[str] = (),
@@ -648,16 +692,23 @@ def train_policy(
     env steps, not PPO's budget; their time is ``times_s["selection"]``, outside
     ``times_s["train"]``.
 
+    ``rescore_episodes = K`` (0, off, by default; needs ``select_every``) scores the
+    kept policy again after training, on K episodes from starts no check used
+    (``selection["rescore"]``). The kept score is the best of many checks on the same
+    starts, so it runs high, most for a policy that lasts from those starts only; the
+    rescore does not.
+
     ``ppo_tries = K`` (1 by default; needs ``select_every``) trains K whole PPO runs,
     seeded ``seed``, ``seed + 1000``, ..., and returns the record of the run whose
-    kept policy scores best on the training reward (``selection["best_mean"]``;
-    ties keep the earlier run). Every run is scored on the same episodes (selection
-    and evaluation seeded from ``seed``), so the first run is the one ``ppo_tries=1``
-    makes. The true returns of every run are in ``ppo_tries["tried"]`` for the
-    record; they are computed after the choice and never read by it. ``times_s``
-    sums the runs; ``workers`` runs that many at once (at most ``ppo_tries``), each in
-    its own process (which imports ``env_modules`` first, for envs registered by a
-    module; ids registered in this process by other means are not seen there).
+    kept policy scores best on the training reward (``selection["best_mean"]``, or
+    its rescore with ``rescore_episodes``; ties keep the earlier run). Every run is
+    scored on the same episodes (selection, rescoring and evaluation seeded from
+    ``seed``), so the first run is the one ``ppo_tries=1`` makes. The true returns of
+    every run are in ``ppo_tries["tried"]`` for the record; they are computed after
+    the choice and never read by it. ``times_s`` sums the runs; ``workers`` runs that
+    many at once (at most ``ppo_tries``), each in its own process (which imports
+    ``env_modules`` first, for envs registered by a module; ids registered in this
+    process by other means are not seen there).
 
     ``save_policy`` writes the final policy there, the kept one beside it, and the
     observation statistics of each where PPO normalised them (see :func:`policy_paths`;
@@ -684,6 +735,10 @@ def train_policy(
     if select_every is not None:
         check_positive_int(select_every, "select_every")
     check_positive_int(select_episodes, "select_episodes")
+    check_nonnegative_int(rescore_episodes, "rescore_episodes")
+    if rescore_episodes and select_every is None:
+        raise ValueError(f"`rescore_episodes` = {rescore_episodes} needs `select_every`: it "
+                         f"rescores the policy selection kept. Received None")  # fmt: skip
     check_positive_int(ppo_tries, "ppo_tries")
     check_positive_int(workers, "workers")
     if isinstance(env_modules, str):
@@ -696,7 +751,8 @@ def train_policy(
     ppo_hyperparams(target.base_env_id, ppo, ppo_kwargs)  # bad settings fail before any run
     run = {"target": target, "timesteps": timesteps, "score_seed": seed,
            "eval_episodes": eval_episodes, "ppo": ppo, "ppo_kwargs": ppo_kwargs,
-           "select_every": select_every, "select_episodes": select_episodes}  # fmt: skip
+           "select_every": select_every, "select_episodes": select_episodes,
+           "rescore_episodes": rescore_episodes}  # fmt: skip
     if ppo_tries == 1:
         record = _train_run(seed=seed, progress=progress, save_policy=save_policy, **run)
     else:
@@ -739,7 +795,9 @@ def _train_tries(run: dict[str, Any], seed: int, k: int, workers: int,
                 futures = [pool.submit(_train_run, seed=s, save_policy=p, **run)
                            for s, p in pairs]  # fmt: skip
                 records = [f.result() for f in futures]
-        scores = [r["selection"]["best_mean"] for r in records]
+        rescored = bool(run["rescore_episodes"])
+        scores = [r["selection"]["rescore"]["mean"] if rescored else r["selection"]["best_mean"]
+                  for r in records]  # fmt: skip
         kept = max(range(k), key=lambda i: (scores[i], -i))  # ties keep the earlier run
         record = dict(records[kept])
         if dest is not None:
@@ -753,14 +811,17 @@ def _train_tries(run: dict[str, Any], seed: int, k: int, workers: int,
     record["times_s"] = {key: round(sum(r["times_s"][key] for r in records), 2)
                          for key in record["times_s"]}  # fmt: skip
     record["ppo_tries"] = {
-        "rule": "highest training-reward score of the kept policy (selection best_mean)",
+        "rule": "highest training-reward score of the kept policy (selection "
+                + ("rescore mean)" if rescored else "best_mean)"),
         "kept_seed": seeds[kept],
         "tried": [{"seed": s, "score": r["selection"]["best_mean"],
+                   **({"rescore": r["selection"]["rescore"]["mean"]} if rescored else {}),
                    "best_step": r["selection"]["best_step"],
                    "train_s": r["times_s"]["train"],
                    # recorded after the choice, for the record; never read by it
                    "true_mean": r["eval"]["true_mean"],
-                   "true_mean_selected": r["eval_selected"]["true_mean"]}
+                   "true_mean_selected": r["eval_selected"]["true_mean"],
+                   "learned_mean_selected": _mean_or_none(r["eval_selected"]["learned_returns"])}
                   for s, r in zip(seeds, records, strict=True)],
     }  # fmt: skip
     return record
@@ -786,7 +847,8 @@ def _init_try_worker(modules: tuple[str, ...], parent: int) -> None:
 def _train_run(
     target: Target, *, timesteps: int, seed: int, score_seed: int, eval_episodes: int,
     ppo: str, ppo_kwargs: dict[str, Any] | None, select_every: int | None,
-    select_episodes: int, progress: bool = False, save_policy=None,
+    select_episodes: int, rescore_episodes: int = 0, progress: bool = False,
+    save_policy=None,
 ) -> dict[str, Any]:  # fmt: skip
     """One PPO run seeded ``seed``; its selection and evaluation episodes are seeded
     from ``score_seed`` (the same for every run of ``ppo_tries``)."""
@@ -817,7 +879,7 @@ def _train_run(
         normalizer.training = False
     t1 = time.perf_counter()
     ev = evaluate_policy(model, normalizer, target.base_env_id, episodes=eval_episodes,
-                         seed=10_000 + score_seed, reward_model=target.reward_model)  # fmt: skip
+                         seed=EVAL_SEED + score_seed, reward_model=target.reward_model)  # fmt: skip
     t_eval = time.perf_counter() - t1
     paths = None if save_policy is None else policy_paths(save_policy)
     saved: dict[str, str] = {}
@@ -826,8 +888,11 @@ def _train_run(
     selected = None
     if keep is not None:
         keep.restore_best()
+        if rescore_episodes:
+            keep.rescore(rescore_episodes)
+        keep.close()
         selected = evaluate_policy(model, normalizer, target.base_env_id,
-                                   episodes=eval_episodes, seed=10_000 + score_seed,
+                                   episodes=eval_episodes, seed=EVAL_SEED + score_seed,
                                    reward_model=target.reward_model)  # fmt: skip
         if paths is not None:
             saved.update(_save_trained(model, normalizer, paths, "selected"))
