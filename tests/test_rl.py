@@ -309,6 +309,26 @@ def test_rescoring_scores_the_kept_policy_on_other_starts(pendulum_model, tmp_pa
         assert set(t) >= {"score", "rescore", "learned_mean_selected", "true_mean_selected"}
 
 
+def test_ppo_tries_compare_the_rescore_where_the_two_scores_disagree(monkeypatch):
+    # Made-up runs whose kept scores and rescores order them oppositely: the rule
+    # follows the rescore when it is on, the kept score otherwise.
+    import gym_drex.training.rl as rl
+
+    def fake_run(*, seed, rescore_episodes, **_):
+        best, again = {0: (200.0, 60.0), 1000: (150.0, 140.0)}[seed]
+        sel = {"best_mean": best, "best_step": 64,
+               **({"rescore": {"episodes": 1, "mean": again}} if rescore_episodes else {})}
+        ev = {"true_mean": float(seed), "learned_returns": [again]}
+        return {"selection": sel, "eval": ev, "eval_selected": ev,
+                "times_s": {"train": 1.0, "eval": 0.1, "selection": 0.1}}  # fmt: skip
+
+    monkeypatch.setattr(rl, "_train_run", fake_run)
+    run = dict(rescore_episodes=1)
+    assert rl._train_tries(run, 0, 2, 1, (), None, False)["ppo_tries"]["kept_seed"] == 1000
+    run = dict(rescore_episodes=0)
+    assert rl._train_tries(run, 0, 2, 1, (), None, False)["ppo_tries"]["kept_seed"] == 0
+
+
 def test_rescoring_arguments_are_checked(capsys):
     t = resolve_target("Pendulum-v1")
     for bad in (-1, 1.5, True):
@@ -327,10 +347,11 @@ def test_rescoring_arguments_are_checked(capsys):
 
 def test_ppo_tries_in_worker_processes_match_one_after_another(pendulum_model):
     kw = dict(timesteps=128, eval_episodes=1, ppo="sb3", seed=0, select_every=64,
-              select_episodes=1, ppo_kwargs={"n_steps": 64, "batch_size": 64},
+              select_episodes=1, rescore_episodes=1, ppo_kwargs={"n_steps": 64, "batch_size": 64},
               ppo_tries=2)  # fmt: skip
     target = resolve_target(str(pendulum_model))
     a, b = train_policy(target, **kw), train_policy(target, workers=2, **kw)
+    assert "rescore" in b["selection"] and "rescore" in b["ppo_tries"]["tried"][1]
     drop = ("train_s",)
     assert [{k: v for k, v in t.items() if k not in drop} for t in a["ppo_tries"]["tried"]] == [
         {k: v for k, v in t.items() if k not in drop} for t in b["ppo_tries"]["tried"]]  # fmt: skip

@@ -462,9 +462,9 @@ def _selection_callback(target: Target, every: int, episodes: int, seed: int, ve
                 for _, _, r in _play(self.model, normalizer, self.env, RESCORE_SEED + seed + ep):
                     ret += float(r)
                     self.env_steps += 1
-                returns.append(round(ret, 4))
+                returns.append(ret)
             self.rescored = {"episodes": k, "mean": round(float(np.mean(returns)), 4),
-                             "returns": returns}  # fmt: skip
+                             "returns": [round(x, 4) for x in returns]}  # fmt: skip
             self.seconds += time.perf_counter() - t
 
         def close(self) -> None:
@@ -690,7 +690,8 @@ def train_policy(
     without selection (``eval``: the run is the same), and the kept one beside it
     (``eval_selected``, with the choice in ``selection``). Its episodes are extra
     env steps, not PPO's budget; their time is ``times_s["selection"]``, outside
-    ``times_s["train"]``.
+    ``times_s["train"]`` (the rescore's too, and its steps are in
+    ``selection["env_steps"]``).
 
     ``rescore_episodes = K`` (0, off, by default; needs ``select_every``) scores the
     kept policy again after training, on K episodes from starts no check used
@@ -868,35 +869,39 @@ def _train_run(
     info["policy"] = policy
     model = PPO(policy, venv, seed=seed, device="cpu", verbose=0, **kwargs)
     keep = None
-    if select_every is not None:
-        keep = _selection_callback(target, select_every, select_episodes, score_seed, venv)
-    model.learn(total_timesteps=timesteps, progress_bar=progress, callback=keep)
-    if keep is not None:
-        keep.finish()
-    t_train = time.perf_counter() - t0 - (keep.seconds if keep is not None else 0.0)
-    normalizer = venv if isinstance(venv, VecNormalize) else None
-    if normalizer is not None:
-        normalizer.training = False
-    t1 = time.perf_counter()
-    ev = evaluate_policy(model, normalizer, target.base_env_id, episodes=eval_episodes,
-                         seed=EVAL_SEED + score_seed, reward_model=target.reward_model)  # fmt: skip
-    t_eval = time.perf_counter() - t1
     paths = None if save_policy is None else policy_paths(save_policy)
     saved: dict[str, str] = {}
-    if paths is not None:
-        saved.update(_save_trained(model, normalizer, paths, "final"))
     selected = None
-    if keep is not None:
-        keep.restore_best()
-        if rescore_episodes:
-            keep.rescore(rescore_episodes)
-        keep.close()
-        selected = evaluate_policy(model, normalizer, target.base_env_id,
-                                   episodes=eval_episodes, seed=EVAL_SEED + score_seed,
-                                   reward_model=target.reward_model)  # fmt: skip
+    try:  # the envs are closed however the run ends
+        if select_every is not None:
+            keep = _selection_callback(target, select_every, select_episodes, score_seed, venv)
+        model.learn(total_timesteps=timesteps, progress_bar=progress, callback=keep)
+        if keep is not None:
+            keep.finish()
+        t_train = time.perf_counter() - t0 - (keep.seconds if keep is not None else 0.0)
+        normalizer = venv if isinstance(venv, VecNormalize) else None
+        if normalizer is not None:
+            normalizer.training = False
+        t1 = time.perf_counter()
+        ev = evaluate_policy(model, normalizer, target.base_env_id, episodes=eval_episodes,
+                             seed=EVAL_SEED + score_seed,
+                             reward_model=target.reward_model)  # fmt: skip
+        t_eval = time.perf_counter() - t1
         if paths is not None:
-            saved.update(_save_trained(model, normalizer, paths, "selected"))
-    venv.close()
+            saved.update(_save_trained(model, normalizer, paths, "final"))
+        if keep is not None:
+            keep.restore_best()
+            if rescore_episodes:
+                keep.rescore(rescore_episodes)
+            selected = evaluate_policy(model, normalizer, target.base_env_id,
+                                       episodes=eval_episodes, seed=EVAL_SEED + score_seed,
+                                       reward_model=target.reward_model)  # fmt: skip
+            if paths is not None:
+                saved.update(_save_trained(model, normalizer, paths, "selected"))
+    finally:
+        if keep is not None:
+            keep.close()
+        venv.close()
     return {
         "kind": "train",
         "variant": target.variant,
