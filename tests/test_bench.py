@@ -926,21 +926,29 @@ def test_a_grid_trains_ppo_with_seeds_offset_from_the_fits(tmp_path):
         load_grid(_grid_file(tmp_path, "ppo_seed_offset = -100\n" + body))
 
 
+def _one_key_more(tmp_path, body: str, key: str, value: int, off: int):
+    """The grid ``body`` with ``key = value`` added, in a file of its own (``_grid_file``
+    rewrites g.toml), its file and first cell. The key is in the fingerprint, and its
+    value ``off`` leaves the fingerprint of the grid without it."""
+    plain = load_grid(_grid_file(tmp_path, body))
+    grid_file = tmp_path / f"{key}.toml"
+    grid_file.write_text(f"{key} = {value}\n" + body)
+    grid = load_grid(grid_file)
+    cell = grid.cells()[0]
+    assert (getattr(plain, key), getattr(grid, key)) == (off, value)
+    assert grid.fingerprint(cell) != plain.fingerprint(cell)
+    again = load_grid(_grid_file(tmp_path, f"{key} = {off}\n" + body))
+    assert again.fingerprint(cell) == plain.fingerprint(cell)
+    return grid, grid_file, cell
+
+
 def test_a_grid_cell_can_try_several_ppo_runs(tmp_path):
     """``ppo_tries``: K PPO runs a cell, the best-scoring kept (see train_policy); in the
     fingerprint only when more than 1; needs ``select_every``."""
     body = ('name = "p"\nenvs = ["Pendulum-v1"]\nvariants = ["oracle"]\nppo = "sb3"\n'
             "seeds = [3]\ntimesteps = 64\neval_episodes = 1\nselect_every = 32\n"
             "select_episodes = 1\n[ppo_kwargs]\nn_steps = 32\nbatch_size = 32\n")  # fmt: skip
-    plain = load_grid(_grid_file(tmp_path, body))
-    grid_file = tmp_path / "tries.toml"  # _grid_file rewrites g.toml below
-    grid_file.write_text("ppo_tries = 2\n" + body)
-    grid = load_grid(grid_file)
-    cell = grid.cells()[0]
-    assert (plain.ppo_tries, grid.ppo_tries) == (1, 2)
-    assert grid.fingerprint(cell) != plain.fingerprint(cell)
-    assert load_grid(_grid_file(tmp_path, "ppo_tries = 1\n" + body)).fingerprint(
-        cell) == plain.fingerprint(cell)  # fmt: skip
+    grid, grid_file, cell = _one_key_more(tmp_path, body, "ppo_tries", 2, off=1)
     assert main(["bench", str(grid_file), "-r", str(tmp_path / "r.jsonl"), "--workers", "1",
                  "--ppo-workers", "2", "--workdir", str(tmp_path / "runs")]) == 0  # fmt: skip
     (line,) = read_results([tmp_path / "r.jsonl"])
@@ -968,15 +976,7 @@ def test_a_grid_can_rescore_the_kept_policies(tmp_path):
             "seeds = [3]\ntimesteps = 64\neval_episodes = 1\nselect_every = 32\n"
             "select_episodes = 1\nppo_tries = 2\n[ppo_kwargs]\nn_steps = 32\n"
             "batch_size = 32\n")  # fmt: skip
-    plain = load_grid(_grid_file(tmp_path, body))
-    grid_file = tmp_path / "rescore.toml"  # _grid_file rewrites g.toml below
-    grid_file.write_text("rescore_episodes = 2\n" + body)
-    grid = load_grid(grid_file)
-    cell = grid.cells()[0]
-    assert (plain.rescore_episodes, grid.rescore_episodes) == (0, 2)
-    assert grid.fingerprint(cell) != plain.fingerprint(cell)
-    assert load_grid(_grid_file(tmp_path, "rescore_episodes = 0\n" + body)).fingerprint(
-        cell) == plain.fingerprint(cell)  # fmt: skip
+    grid, _, cell = _one_key_more(tmp_path, body, "rescore_episodes", 2, off=0)
     (line,) = run_grid(grid, tmp_path / "r.jsonl", workers=1, workdir=tmp_path / "runs")
     tried = line["train"]["ppo_tries"]["tried"]
     assert line["train"]["selection"]["rescore"]["episodes"] == 2

@@ -430,16 +430,23 @@ def _selection_callback(target: Target, every: int, episodes: int, seed: int, ve
         def _on_step(self) -> bool:
             return True
 
-        def check(self) -> None:
+        def returns(self, first_seed: int, k: int) -> list[float]:
+            """The model's returns over ``k`` deterministic episodes, reset seeded
+            ``first_seed + i``; their steps and time are counted."""
             t = time.perf_counter()
-            returns = []
-            for ep in range(episodes):
+            out = []
+            for ep in range(k):
                 ret = 0.0
-                for _, _, r in _play(self.model, normalizer, self.env, SELECT_SEED + seed + ep):
+                for _, _, r in _play(self.model, normalizer, self.env, first_seed + ep):
                     ret += float(r)
                     self.env_steps += 1
-                returns.append(ret)
-            mean = float(np.mean(returns))
+                out.append(ret)
+            self.seconds += time.perf_counter() - t
+            return out
+
+        def check(self) -> None:
+            mean = float(np.mean(self.returns(SELECT_SEED + seed, episodes)))
+            t = time.perf_counter()  # the episodes' time is counted; the copy's too
             self.history.append({"step": int(self.num_timesteps), "mean": round(mean, 4)})
             if self.best is None or mean > self.best[0]:
                 state = copy.deepcopy(self.model.policy.state_dict())
@@ -455,17 +462,9 @@ def _selection_callback(target: Target, every: int, episodes: int, seed: int, ve
             """Score the loaded policy (the kept one, see ``restore_best``) again on
             ``k`` episodes whose starts no check used (the kept score is the best of
             many on the same starts, so it runs high)."""
-            t = time.perf_counter()
-            returns = []
-            for ep in range(k):
-                ret = 0.0
-                for _, _, r in _play(self.model, normalizer, self.env, RESCORE_SEED + seed + ep):
-                    ret += float(r)
-                    self.env_steps += 1
-                returns.append(ret)
+            returns = self.returns(RESCORE_SEED + seed, k)
             self.rescored = {"episodes": k, "mean": round(float(np.mean(returns)), 4),
                              "returns": [round(x, 4) for x in returns]}  # fmt: skip
-            self.seconds += time.perf_counter() - t
 
         def close(self) -> None:
             self.env.close()
@@ -500,9 +499,7 @@ def check_positive_int(value: Any, name: str) -> int:
         >>> check_positive_int(2, "workers")
         2
     """
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"`{name}` should be a positive integer. Received {value!r}")
-    return value
+    return _check_int(value, name, 1, "a positive integer")
 
 
 def check_nonnegative_int(value: Any, name: str) -> int:
@@ -512,8 +509,12 @@ def check_nonnegative_int(value: Any, name: str) -> int:
         >>> check_nonnegative_int(0, "rescore_episodes")
         0
     """
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise ValueError(f"`{name}` should be an integer of 0 or more. Received {value!r}")
+    return _check_int(value, name, 0, "an integer of 0 or more")
+
+
+def _check_int(value: Any, name: str, least: int, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < least:
+        raise ValueError(f"`{name}` should be {what}. Received {value!r}")
     return value
 
 
