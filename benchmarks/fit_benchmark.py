@@ -128,12 +128,18 @@ def report() -> str:
                 f"**{med(pr):.3f}** ({min(pr):.3f}-{max(pr):.3f}) | "
                 f"{med([r['spearman'] for r in rs]):.3f} |"
             )
-    old = len(every) - len(live)
-    if old:
-        lines += ["", f"{old} earlier fits in results/fit.jsonl were made with earlier "
-                  "defaults of the improved preset (the 2x256 MLP reward, the linear one with "
-                  "weight decay 1e-4, then weight decay 0.1 with epsilon-greedy noise) and "
-                  "are not in the table."]  # fmt: skip
+    old = [r for r in every if not current(r)]
+    why = {"improved": "earlier defaults of the improved preset (the 2x256 MLP reward, the "
+                       "linear one with weight decay 1e-4, then weight decay 0.1 with "
+                       "epsilon-greedy noise)",
+           "drex": "the baseline preset before it took D-REX's released-code options "
+                   "(short rollouts left out, shared pairs, weight decay 1e-4 on every "
+                   "parameter)"}  # fmt: skip
+    for preset in PRESETS:
+        n = sum(r["preset"] == preset for r in old)
+        if n:
+            lines += ["", f"{n} earlier fits in results/fit.jsonl were made with "
+                      f"{why[preset]} and are not in the table."]  # fmt: skip
     lines.append(END)
     return "\n".join(lines)
 

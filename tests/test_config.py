@@ -14,7 +14,29 @@ def test_presets_are_the_design_table():
     assert imp.n_fits == FitConfig.drex().n_fits == 1
     assert (base.gamma, base.eta, base.clip, base.fixed_horizon) == (1.0, 0.0, None, False)
     assert (base.ensemble_size, base.normalize_input, base.output) == (3, False, "linear")
+    # D-REX's released code: short rollouts compared whole, pairs per net, L2 on weights.
+    assert (base.short_rollouts, base.pairs_per_net) == ("whole", True)
+    assert (base.reward_weight_decay, base.decay_biases) == (0.02, False)
+    assert (imp.short_rollouts, imp.pairs_per_net, imp.decay_biases) == ("drop", False, True)
     assert FitConfig() == imp
+
+
+def test_a_baseline_recorded_before_the_released_code_options_is_not_the_preset_now():
+    """A drex config recorded before short_rollouts, pairs_per_net and decay_biases
+    existed ran with them off: read back, it says so, and it no longer matches the
+    preset, so a grid reruns that cell instead of taking it as done."""
+    from gym_drex.training.bench import knobs_match
+
+    old = FitConfig.drex().to_dict()
+    for knob in ("short_rollouts", "pairs_per_net", "decay_biases"):
+        del old[knob]
+    old["reward_weight_decay"] = 1e-4
+    back = FitConfig.from_dict(old)
+    assert (back.short_rollouts, back.pairs_per_net, back.decay_biases) == ("drop", False, True)
+    assert back == FitConfig.drex(short_rollouts="drop", pairs_per_net=False,
+                                  reward_weight_decay=1e-4, decay_biases=True)  # fmt: skip
+    assert not knobs_match(old, FitConfig.drex().to_dict())
+    assert knobs_match(FitConfig.drex().to_dict(), FitConfig.drex().to_dict())
 
 
 def test_every_knob_has_help_text_and_presets_take_overrides():

@@ -306,7 +306,8 @@ def _preset_fields(preset):
     """The knobs that define a preset win over tiny_config's copies of the defaults."""
     return {k: v for k, v in FitConfig.preset(preset).to_dict().items()
             if k in ("gamma", "eta", "clip", "fixed_horizon", "ensemble_size",
-                     "normalize_input", "output", "nonnegative")}  # fmt: skip
+                     "normalize_input", "output", "nonnegative", "short_rollouts",
+                     "pairs_per_net", "reward_weight_decay", "decay_biases")}  # fmt: skip
 
 
 def test_existing_output_refused_without_force(demos, fitted):

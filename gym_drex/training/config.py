@@ -44,7 +44,11 @@ SHORT_ROLLOUTS = ("drop", "whole")
 TERMINATION_RULES = ("absorbing", "lifted")
 #: Knobs added after results were recorded, with the value that reproduces what ran
 #: before they existed: a recorded config without the knob is compared as if it had it.
-LEGACY_KNOBS: dict[str, Any] = {"offset": "floor"}
+#: The last three matter since the ``drex`` preset turned them on: a baseline fit
+#: recorded before they existed ran with them off.
+LEGACY_KNOBS: dict[str, Any] = {
+    "offset": "floor", "short_rollouts": "drop", "pairs_per_net": False, "decay_biases": True,
+}
 
 
 def with_legacy_knobs(recorded: dict[str, Any]) -> dict[str, Any]:
@@ -52,8 +56,10 @@ def with_legacy_knobs(recorded: dict[str, Any]) -> dict[str, Any]:
     their old values, so it describes what ran.
 
     Example:
-        >>> with_legacy_knobs({"seed": 0})
-        {'offset': 'floor', 'seed': 0}
+        >>> with_legacy_knobs({"seed": 0, "offset": "absorbing"})["offset"]
+        'absorbing'
+        >>> with_legacy_knobs({"seed": 0})["short_rollouts"]
+        'drop'
     """
     return {**LEGACY_KNOBS, **recorded}
 
@@ -138,14 +144,15 @@ class FitConfig:
         "drop",
         "Rollouts shorter than snippet_length (falls within it, in variable-horizon mode): "
         "drop leaves them out of the pairs; whole compares them whole, their sum over the "
-        "steps they have against a full snippet's, as D-REX's released code does. whole "
-        "gives the pairs the episode-length signal that fixed horizons remove.",
+        "steps they have against a full snippet's, as D-REX's released code does (the "
+        "baseline preset). whole gives the pairs the episode-length signal that fixed "
+        "horizons remove.",
     )
     pairs_per_net: bool = _f(
         False,
         "With ensemble_size > 1, each net trains on its own n_pairs pairs, drawn in turn "
-        "(D-REX's released code draws a set per net); False: all nets see the same pairs. "
-        "Validation pairs are shared either way.",
+        "(D-REX's released code draws a set per net; the baseline preset); False: all nets "
+        "see the same pairs. Validation pairs are shared either way.",
     )
     still_pose_level: float | None = _f(
         None,
@@ -211,13 +218,15 @@ class FitConfig:
     reward_lr: float = _f(1e-2, "Adam learning rate of the reward net (baseline: 1e-4).")
     reward_weight_decay: float = _f(
         0.1,
-        "Adam weight decay (L2) of the reward net (baseline: 1e-4). 0.1 keeps the linear "
-        "net's tanh out of saturation, so better play still scores higher (README).",
+        "Adam weight decay (L2) of the reward net (baseline: 0.02, on the weights only). "
+        "0.1 keeps the linear net's tanh out of saturation, so better play still scores "
+        "higher (README).",
     )
     decay_biases: bool = _f(
         True,
         "Apply reward_weight_decay to the biases too. D-REX's L2 term (0.01 x the squared "
-        "weights, added to the loss) is reward_weight_decay=0.02 with decay_biases=False.",
+        "weights, added to the loss) is reward_weight_decay=0.02 with decay_biases=False "
+        "(the baseline preset).",
     )
     reward_batch_size: int = _f(64, "Pairs per reward-learning minibatch.")
     reward_max_epochs: int = _f(20, "Maximum reward-learning epochs over the training pairs.")
@@ -336,18 +345,29 @@ class FitConfig:
 
         Epsilon-greedy noise, undiscounted sums, eta 0 (plain Bradley-Terry), no clip,
         variable-horizon rollouts, an ensemble of 3 linear-output 2x256 MLPs without
-        input normalisation, and the raw (unshifted) output.
+        input normalisation, and the raw (unshifted) output. Three details follow D-REX's
+        released MuJoCo code: a rollout shorter than a snippet is compared whole
+        (``short_rollouts="whole"``), each net trains on its own pairs
+        (``pairs_per_net``), and the L2 term is on the weights only, 0.01 x their squares
+        added to the loss (``reward_weight_decay=0.02``, ``decay_biases=False``). The
+        preset had them off before (``short_rollouts="drop"``, ``pairs_per_net=False``,
+        ``reward_weight_decay=1e-4``, ``decay_biases=True``): pass those to rerun the
+        earlier baseline (benchmarks/RESULTS.md, "A baseline closer to D-REX's released
+        code").
 
         Example:
             >>> c = FitConfig.drex()
             >>> (c.noise, c.eta, c.clip, c.fixed_horizon, c.ensemble_size, c.output)
             ('epsilon', 0.0, None, False, 3, 'linear')
+            >>> (c.short_rollouts, c.pairs_per_net, c.reward_weight_decay, c.decay_biases)
+            ('whole', True, 0.02, False)
         """
         base = dict(
             noise="epsilon", gamma=1.0, eta=0.0, clip=None, fixed_horizon=False,
             ensemble_size=3, normalize_input=False, output="linear", nonnegative=False,
-            offset="floor",
-            reward_hidden=(256, 256), reward_lr=1e-4, reward_weight_decay=1e-4,
+            offset="floor", short_rollouts="whole", pairs_per_net=True,
+            reward_hidden=(256, 256), reward_lr=1e-4, reward_weight_decay=0.02,
+            decay_biases=False,
         )  # fmt: skip
         base.update(overrides)
         return cls(**base)
