@@ -770,6 +770,38 @@ def test_report_refuses_two_grids_fitting_one_cell_differently(tmp_path):
     assert write_report([a], tmp_path / "rep", grids=[sb3]).is_file()  # one at a time is fine
 
 
+def test_report_merges_two_grids_that_reach_one_cell_by_different_fit_tables(tmp_path):
+    """table2_drex_released sets in its [fit] table the knobs the drex preset now has:
+    its cells are table2's drex cells, so reported together a line of either grid counts
+    for them, and table2's lines fitted with the earlier preset are superseded."""
+    t2, rel = load_grid(GRIDS / "table2.toml"), load_grid(GRIDS / "table2_drex_released.toml")
+    cell = next(c for c in rel.cells() if c.env_id == "Hopper-v5" and c.seed == 0)
+    assert rel.fingerprint(cell) != t2.fingerprint(cell)  # [fit] tables differ...
+    assert rel.fit_config(cell) == t2.fit_config(cell)  # ... the knobs they reach do not
+    new = {**_row("Hopper-v5", "drex", "epsilon", 0, 1026.7, grid=rel.name),
+           "fingerprint": rel.fingerprint(cell)}  # fmt: skip
+    new["fit"]["config"] = rel.fit_config(cell)
+    old = {**_row("Hopper-v5", "drex", "epsilon", 0, 566.3), "fingerprint": t2.fingerprint(cell)}
+    old["fit"]["config"] = {**t2.fit_config(cell), "reward_weight_decay": 1e-4}
+    for k in ("short_rollouts", "pairs_per_net", "decay_biases"):
+        del old["fit"]["config"][k]  # recorded before the knobs existed
+    results = _write(tmp_path / "r.jsonl", [new, old])
+    text = write_report([results], tmp_path / "rep", grids=[t2, rel]).read_text()
+    hopper = _section(text, "## 1. Table 2").split("### Hopper-v5", 1)[1]
+    assert _table_row(hopper, "baseline D-REX")[1:3] == ["1 of 5", "1027"]
+    sup = text.split("Superseded results")[1]
+    assert "| `Hopper-v5/drex/epsilon/seed0` | 566.3 | decay_biases True -> False" in sup
+    # A grid that plans no improved cell judges no improved goal; a mean <= 0 has no
+    # std/mean.
+    rows = [_row("HalfCheetah-v5", "drex", "epsilon", s, v, grid=rel.name)
+            for s, v in enumerate([-700.0, 300.0])]  # fmt: skip
+    text = write_report([_write(tmp_path / "n.jsonl", rows)], tmp_path / "n").read_text()
+    cheetah = _section(text, "## 1. Table 2").split("### HalfCheetah-v5", 1)[1]
+    assert _table_row(cheetah, "baseline D-REX")[2:6] == ["-200", "300", "707", "—"]
+    assert "- no improved cells here: the goals are judged where they ran" in cheetah
+    assert "improved vs baseline" not in cheetah
+
+
 def test_cli_report(tmp_path, capsys):
     results = _write(tmp_path / "r.jsonl", [
         _row("Pendulum-v1", "oracle", None, 0, -1400.0, grid="tiny", steps=256)])  # fmt: skip

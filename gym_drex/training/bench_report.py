@@ -22,6 +22,7 @@ Statistics: a cell's score is the mean true return of its evaluation episodes; "
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -170,7 +171,7 @@ def _stats(values: Sequence[float]) -> dict[str, float | None]:
         return {"n": 0, "avg": None, "max": None, "std": None, "cv": None}
     std = float(v.std(ddof=1)) if v.size > 1 else None
     avg = float(v.mean())
-    cv = None if std is None or avg == 0 else std / abs(avg)
+    cv = None if std is None or avg <= 0 else std / avg  # no spread ratio of a mean <= 0
     return {"n": int(v.size), "avg": avg, "max": float(v.max()), "std": std, "cv": cv}
 
 
@@ -266,7 +267,8 @@ def _table2(d: _Data, lines: list[str]) -> None:
         "see the README's deviations); the other noise types are in Table 3. A cell's "
         "score is the mean true return of its evaluation episodes on the standard base "
         "env; avg / max / std are over seeds (std with ddof 1). Ratios are against the "
-        "demonstrator's average (blank where that average is not positive).",
+        "demonstrator's average (blank where that average is not positive); std/mean is "
+        "blank where the mean is not positive.",
         "",
     ]
     for env, steps in d.sections():
@@ -305,13 +307,16 @@ def _table2(d: _Data, lines: list[str]) -> None:
             ])  # fmt: skip
         lines += _table(header, body)
         lines.append("")
-        lines += _goals(env, g, ds, pk)
+        imp_planned = d.planned(env, steps, "improved", _table2_noise("improved"))
+        lines += _goals(env, g, ds, pk, imp_planned)
     lines.append("")
 
 
-def _goals(env: str, g: dict, ds: dict, pk: str | None) -> list[str]:
+def _goals(env: str, g: dict, ds: dict, pk: str | None, imp_planned: int | None) -> list[str]:
     imp = _stats([_score(r) for r in g.get(("improved", _table2_noise("improved")), [])])
     base = _stats([_score(r) for r in g.get(("drex", _table2_noise("drex")), [])])
+    if not imp["n"] and not imp_planned:  # the grid runs no improved cell: nothing to judge
+        return ["- no improved cells here: the goals are judged where they ran", ""]
     out = []
     if pk in _GOAL_RATIO:
         ratio = _ratio(imp["avg"], ds["avg"])
@@ -321,7 +326,9 @@ def _goals(env: str, g: dict, ds: dict, pk: str | None) -> list[str]:
         cv = imp["cv"]
         out.append(
             f"- improved std/mean across seeds: {_num(cv, 3)}, goal below the paper's "
-            f"{_PAPER_CV[pk]}: " + _verdict(None if cv is None else cv < _PAPER_CV[pk])
+            f"{_PAPER_CV[pk]}: "
+            + ("**not met** (the mean is not positive)" if imp["n"] > 1 and imp["avg"] <= 0
+               else _verdict(None if cv is None else cv < _PAPER_CV[pk]))  # fmt: skip
         )
     if imp["n"] and base["n"]:
         better = imp["avg"] > base["avg"]
@@ -606,7 +613,7 @@ def _superseded(
                              if k in then and then[k] != now[k])  # fmt: skip
         elif why == "fingerprint":
             text = (f"grid settings or demos changed: fingerprint {r.get('fingerprint')} -> "
-                    f"{prints.get(key)}")  # fmt: skip
+                    f"{' or '.join(sorted(prints.get(key, set()) - {None}))}")  # fmt: skip
         else:
             text = f"not planned by grid `{r.get('grid')}` now"
         lines.append(f"| `{r['cell']}` | {_score(r):.1f} | {text} |")
@@ -756,11 +763,17 @@ def write_report(
 
     configs: dict[tuple[str, int], dict[str, Any]] = {}
     planned_by: dict[tuple[str, int], str] = {}
-    prints: dict[tuple[str, int], str] = {}
+    prints: dict[tuple[str, int], set[str | None]] = {}
+    measured: dict[tuple[str, int], str | None] = {}
     for g in found:
         for c in g.cells():
             key, config, fp = (c.key, g.timesteps), g.fit_config(c), _fingerprint(g, c)
-            if key in configs and (configs[key], prints[key]) != (config, fp):
+            # What the cell measures: its resolved fit knobs and everything else its
+            # fingerprint covers but the literal [fit] table. Two grids that reach the
+            # same knobs by different tables (a preset that took a grid's options) plan
+            # the same cell, and a line of either counts for it.
+            same = _fingerprint(dataclasses.replace(g, fit={}), c)
+            if key in configs and (configs[key], measured[key]) != (config, same):
                 # The tables key cells by env/variant/noise/seed/budget: two runs of one
                 # key cannot share a row, and judging one grid's lines by the other's
                 # knobs would list them as superseded.
@@ -769,7 +782,8 @@ def write_report(
                     "with different fit knobs, demos or evaluation; report each grid's "
                     "results file on its own"
                 )
-            configs[key], planned_by[key], prints[key] = config, g.name, fp
+            configs[key], planned_by[key], measured[key] = config, g.name, same
+            prints.setdefault(key, set()).add(fp)
     for r in rows:  # a fitted cell no planned grid has: compare with its preset's defaults
         key = (r["cell"], int(r["timesteps"]))
         if key not in configs and r.get("fit"):
@@ -782,8 +796,8 @@ def write_report(
         key = (r["cell"], int(r["timesteps"]))
         if not config_matches(r, configs.get(key)):
             return "knobs"
-        fp, now = r.get("fingerprint"), prints.get(key)
-        if fp is not None and now is not None and fp != now:
+        fp, now = r.get("fingerprint"), prints.get(key, set()) - {None}
+        if fp is not None and now and fp not in now:
             return "fingerprint"
         if r.get("grid") in found_names and key not in prints:
             return "unplanned"
