@@ -41,11 +41,16 @@ LEGACY = {"reward_hidden": [256, 256], "reward_lr": 1e-4, "reward_weight_decay":
 
 
 def current(row: dict) -> bool:
-    """Whether a line was fitted with its preset's current knobs (on the knobs it has)."""
+    """Whether a line was fitted with its preset's current knobs (on the knobs it has),
+    the offset rule resolved for the env as the fit resolves and records it (HalfCheetah
+    never terminates, so its improved fits run "floor")."""
     from gym_drex.training.bench import knobs_match
-    from gym_drex.training.config import FitConfig
+    from gym_drex.training.config import FitConfig, offset_for_env
+    from gym_drex.training.rollouts import watches_termination
 
-    now = FitConfig.preset(row["preset"], seed=row["seed"]).to_dict()
+    cfg = FitConfig.preset(row["preset"], seed=row["seed"])
+    offset = offset_for_env(cfg.offset, watches_termination(row["env_id"], cfg.fixed_horizon))
+    now = {**cfg.to_dict(), "offset": offset}
     return knobs_match(row.get("config") or {**now, **LEGACY}, now)
 
 
@@ -95,7 +100,8 @@ def run() -> None:
 
 def report() -> str:
     every = rows()
-    live = [r for r in every if current(r)]
+    fresh = [r for r in every if current(r)]
+    live = list({r["key"]: r for r in fresh}.values())  # the last run of each fit
     med = statistics.median
     lines = [
         BEGIN,
@@ -130,8 +136,9 @@ def report() -> str:
             )
     old = [r for r in every if not current(r)]
     why = {"improved": "earlier defaults of the improved preset (the 2x256 MLP reward, the "
-                       "linear one with weight decay 1e-4, then weight decay 0.1 with "
-                       "epsilon-greedy noise)",
+                       "linear one with weight decay 1e-4, weight decay 0.1 with "
+                       "epsilon-greedy noise, then OU noise with the +1 offset on Hopper, "
+                       "before the absorbing rule)",
            "drex": "the baseline preset before it took D-REX's released-code options "
                    "(short rollouts left out, shared pairs, weight decay 1e-4 on every "
                    "parameter)"}  # fmt: skip
@@ -140,6 +147,10 @@ def report() -> str:
         if n:
             lines += ["", f"{n} earlier fits in results/fit.jsonl were made with "
                       f"{why[preset]} and are not in the table."]  # fmt: skip
+    rerun = len(fresh) - len(live)
+    if rerun:
+        lines += ["", f"{rerun} earlier runs of fits in the table (same preset, knobs and "
+                  "seed) are left out of it: each row takes the last run."]  # fmt: skip
     lines.append(END)
     return "\n".join(lines)
 
