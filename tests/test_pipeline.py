@@ -426,7 +426,7 @@ def _cartpole_demos():
     return record("CartPole-v1", lambda obs: int(g.integers(2)), n_episodes=4)
 
 
-def test_the_released_drex_knobs_change_the_baseline_fit(monkeypatch):
+def test_the_released_drex_knobs_each_change_the_baseline_fit(monkeypatch):
     demos = _cartpole_demos()
     draws = []
     real_sample = pipeline.sample_pairs
@@ -436,10 +436,13 @@ def test_the_released_drex_knobs_change_the_baseline_fit(monkeypatch):
         return real_sample(*args, **kw)
 
     monkeypatch.setattr(pipeline, "sample_pairs", counted)
-    base = FitConfig.drex(noise_levels=4, rollouts_per_level=3, eval_rollouts_per_level=1,
-                          horizon=200, snippet_length=11, n_pairs=200, n_val_pairs=50,
-                          reward_hidden=(16,), bc_hidden=(16,), bc_max_epochs=5,
-                          reward_max_epochs=2, ensemble_size=2)  # fmt: skip
+    small = dict(noise_levels=4, rollouts_per_level=3, eval_rollouts_per_level=1,
+                 horizon=200, snippet_length=11, n_pairs=200, n_val_pairs=50,
+                 reward_hidden=(16,), bc_hidden=(16,), bc_max_epochs=5,
+                 reward_max_epochs=2, ensemble_size=2)  # fmt: skip
+    # The baseline preset before it took the three knobs: each one changes its fit.
+    base = FitConfig.drex(**small, short_rollouts="drop", pairs_per_net=False,
+                          reward_weight_decay=1e-4, decay_biases=True)  # fmt: skip
 
     def fitted(**kw):
         res = gym_drex.fit(demos, config=dataclasses.replace(base, **kw))
@@ -455,7 +458,11 @@ def test_the_released_drex_knobs_change_the_baseline_fit(monkeypatch):
     assert plain_report["pairs"]["train"] == base.n_pairs
     no_bias_decay, _ = fitted(decay_biases=False, reward_weight_decay=0.02)
     assert no_bias_decay not in (plain, fitted(reward_weight_decay=0.02)[0])
-    assert fitted()[0] == plain  # and the default stays what it was
+    assert fitted()[0] == plain  # a refit is the same fit
+    # The preset now is the earlier one with all three.
+    now = gym_drex.fit(demos, config=FitConfig.drex(**small)).card["sha256"]
+    assert now == fitted(short_rollouts="whole", pairs_per_net=True,
+                         reward_weight_decay=0.02, decay_biases=False)[0]  # fmt: skip
     with pytest.raises(ValueError, match="`short_rollouts` should be 'drop' or 'whole'"):
         tiny_config(short_rollouts="all")
 
