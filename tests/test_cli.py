@@ -72,3 +72,30 @@ def test_verbs_return_their_status(monkeypatch):
     build = _parser_with(ok=lambda args: None, three=lambda args: 3)
     monkeypatch.setattr(cli, "build_parser", build)
     assert cli.main(["ok"]) == 0 and cli.main(["three"]) == 3
+
+
+def _readme_commands():
+    """Every ``gym-drex ...`` command in the README's bash blocks, continuations joined."""
+    import re
+    import shlex
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    commands = []
+    for block in re.findall(r"```bash\n(.*?)```", text, flags=re.S):
+        for line in block.replace("\\\n", " ").splitlines():
+            for part in line.split("#", 1)[0].split("&&"):
+                words = shlex.split(part)
+                if words[:1] == ["gym-drex"]:
+                    commands.append(words[1:])
+    return commands
+
+
+def test_the_readmes_commands_parse():
+    """A flag renamed or dropped must not leave the README's commands behind."""
+    commands = _readme_commands()
+    assert len(commands) >= 6  # the quickstart's fit and the worked example's steps
+    parser = cli.build_parser()
+    for argv in commands:
+        args = parser.parse_args(argv)  # argparse exits on an unknown flag or a bad value
+        assert args.func is not None, argv
