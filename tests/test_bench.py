@@ -161,13 +161,18 @@ def test_the_later_hopper_grids_are_what_results_md_declares():
     _assert_same_knobs(new, prior, same)
     assert new.fit == {**prior.fit, "offset": "lifted"} and new.rescore_episodes == 10
     assert new.seeds == list(range(45, 55))
+    # ... and the same recipe, unchanged, on ten more seeds (twenty-seventh session).
+    again = load_grid(GRIDS / "hopper_recipe_sb3_fresh2.toml")
+    _assert_same_knobs(again, new, (*same, "fit", "rescore_episodes"))
+    assert again.seeds == list(range(55, 65))
     # Fresh: no fit seed (fit tries included) of any other Hopper grid.
-    used = set()
-    for g in map(load_grid, GRIDS.glob("*.toml")):
-        if "Hopper-v5" in g.envs and g.name != new.name:
-            k = max(g.fit.get("n_fits", 1), g.fit.get("fit_tries", 1))
-            used |= {s + FIT_SEED_STRIDE * i for s in g.seeds for i in range(k)}
-    assert not set(new.seeds) & used
+    for grid in (new, again):
+        used = set()
+        for g in map(load_grid, GRIDS.glob("*.toml")):
+            if "Hopper-v5" in g.envs and g.name != grid.name:
+                k = max(g.fit.get("n_fits", 1), g.fit.get("fit_tries", 1))
+                used |= {s + FIT_SEED_STRIDE * i for s in g.seeds for i in range(k)}
+        assert not set(grid.seeds) & used, grid.name
     # The baseline with D-REX's three options: Table 2's drex cells, and table2_sb3's.
     options = {"short_rollouts": "whole", "pairs_per_net": True, "reward_weight_decay": 0.02,
                "decay_biases": False}  # fmt: skip
