@@ -125,14 +125,10 @@ def test_committed_grids_load():
     tries = load_grid(GRIDS / "hopper_tries_select_sb3.toml")
     assert tries.seeds == list(range(15, 25)) and tries.fit == {"fit_tries": 3}
     _assert_same_knobs(tries, sel_fresh, same)
-    def fit_seeds(g):  # every single fit a grid makes, n_fits and fit_tries included
-        k = max(g.fit.get("n_fits", 1), g.fit.get("fit_tries", 1))
-        return {s + FIT_SEED_STRIDE * i for s in g.seeds for i in range(k)}
-
     others = [g for g in map(load_grid, GRIDS.glob("*.toml"))
               if "Hopper-v5" in g.envs and not g.name.startswith(tries.name)]  # fmt: skip
     assert len(others) >= 10
-    assert not fit_seeds(tries) & set().union(*map(fit_seeds, others))
+    assert not _fit_seeds(tries) & set().union(*map(_fit_seeds, others))
     for c in tries.cells():
         assert tries.fit_config(c) == {**sel_fresh.fit_config(c), "fit_tries": 3}
     # ... and the same fits, PPO seeded 200 later.
@@ -146,8 +142,8 @@ def test_committed_grids_load():
     _assert_same_knobs(runs2, tries, (*same, "fit", "ppo_seed_offset"))
     assert runs2.seeds == list(range(25, 35)) and runs2.ppo_tries == 2 and tries.ppo_tries == 1
     before = [g for g in others if g.name != runs2.name] + [tries]
-    assert len(before) == len(others) and not fit_seeds(runs2) & set().union(
-        *map(fit_seeds, before))  # fmt: skip
+    assert len(before) == len(others) and not _fit_seeds(runs2) & set().union(
+        *map(_fit_seeds, before))  # fmt: skip
 
 
 def test_the_later_hopper_grids_are_what_results_md_declares():
@@ -166,12 +162,9 @@ def test_the_later_hopper_grids_are_what_results_md_declares():
     _assert_same_knobs(again, new, (*same, "fit", "rescore_episodes"))
     assert again.seeds == list(range(55, 65))
     # Fresh: no fit seed (fit tries included) of any other Hopper grid.
+    hopper = [g for g in map(load_grid, GRIDS.glob("*.toml")) if "Hopper-v5" in g.envs]
     for grid in (new, again):
-        used = set()
-        for g in map(load_grid, GRIDS.glob("*.toml")):
-            if "Hopper-v5" in g.envs and g.name != grid.name:
-                k = max(g.fit.get("n_fits", 1), g.fit.get("fit_tries", 1))
-                used |= {s + FIT_SEED_STRIDE * i for s in g.seeds for i in range(k)}
+        used = set().union(*(_fit_seeds(g) for g in hopper if g.name != grid.name))
         assert not set(grid.seeds) & used, grid.name
     # The baseline with D-REX's three options: Table 2's drex cells, and table2_sb3's.
     options = {"short_rollouts": "whole", "pairs_per_net": True, "reward_weight_decay": 0.02,
@@ -184,6 +177,12 @@ def test_the_later_hopper_grids_are_what_results_md_declares():
             c.key for c in base.cells() if c.variant == "drex"}  # fmt: skip
         for c in grid.cells():
             assert grid.fit_config(c) == {**base.fit_config(c), **options}
+
+
+def _fit_seeds(g):
+    """Every single fit a grid makes, n_fits and fit_tries included."""
+    k = max(g.fit.get("n_fits", 1), g.fit.get("fit_tries", 1))
+    return {s + FIT_SEED_STRIDE * i for s in g.seeds for i in range(k)}
 
 
 def _assert_same_knobs(grid, like, knobs):

@@ -1,9 +1,12 @@
 """Tests for gym_drex.cli: the verbs, and how main() turns errors into exit statuses."""
 
 import argparse
+import re
+import shlex
 
 import gymnasium as gym
 import pytest
+from script_runner import REPO_ROOT
 
 from gym_drex import __version__, cli
 
@@ -76,11 +79,7 @@ def test_verbs_return_their_status(monkeypatch):
 
 def _readme_commands():
     """Every ``gym-drex ...`` command in the README's bash blocks, continuations joined."""
-    import re
-    import shlex
-    from pathlib import Path
-
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    text = (REPO_ROOT / "README.md").read_text(encoding="utf-8")
     commands = []
     for block in re.findall(r"```bash\n(.*?)```", text, flags=re.S):
         for line in block.replace("\\\n", " ").splitlines():
