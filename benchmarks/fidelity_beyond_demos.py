@@ -46,7 +46,7 @@ def _short(env_id: str) -> str:
 
 def play(model, vecnorm, env_id: str, episodes: int, seed: int) -> list[dict]:
     """Deterministic episodes of the standard env; obs normalised as PPO saw them."""
-    from gym_drex.demonstrators import record
+    from gym_drex.sources import record
 
     env = gym.make(env_id)
     low, high = env.action_space.low, env.action_space.high
@@ -130,7 +130,7 @@ def score(a: argparse.Namespace) -> None:
     import matplotlib.pyplot as plt
 
     from gym_drex import RewardModel, store
-    from gym_drex.training.report import pearson, spearman
+    from gym_drex.fit.report import pearson, spearman
 
     eps = load_episodes(a.env)
     if not eps:

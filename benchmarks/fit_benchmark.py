@@ -44,9 +44,9 @@ def current(row: dict) -> bool:
     """Whether a line was fitted with its preset's current knobs (on the knobs it has),
     the offset rule resolved for the env as the fit resolves and records it (HalfCheetah
     never terminates, so its improved fits run "floor")."""
-    from gym_drex.training.bench import knobs_match
-    from gym_drex.training.config import FitConfig, offset_for_env
-    from gym_drex.training.rollouts import watches_termination
+    from gym_drex.bench.grid import knobs_match
+    from gym_drex.fit.config import FitConfig, offset_for_env
+    from gym_drex.fit.rollouts import watches_termination
 
     cfg = FitConfig.preset(row["preset"], seed=row["seed"])
     offset = offset_for_env(cfg.offset, watches_termination(row["env_id"], cfg.fixed_horizon))
@@ -67,7 +67,7 @@ def run() -> None:
     import torch
 
     from gym_drex import fit
-    from gym_drex.training.config import FitConfig
+    from gym_drex.fit.config import FitConfig
 
     torch.set_num_threads(1)
     finished = done()

@@ -5,7 +5,7 @@ An ``n_fits`` model is one graph whose reward is the mean of K fits (RESULTS.md,
 tanh term per net; this splits the terms back into their fits, adds each fit's own
 offset (report.json ``fits``), and prints report.json's ``idle`` figures for every
 fit and for the average, computed as the fit computes them
-(:func:`gym_drex.training.report.idle_scores`): the reward of the env's reset pose
+(:func:`gym_drex.fit.report.idle_scores`): the reward of the env's reset pose
 (reset seed = the model's seed), the mean reward of the demos' next observations, and
 their ratio. No reward but the models' is read.
 
@@ -25,12 +25,12 @@ import numpy as np
 
 def members(model_dir: str | Path, demos_path: str | Path) -> list[dict]:
     """One row per fit, then one for the average: fit seed and the
-    :func:`~gym_drex.training.report.idle_scores` of its reward (reset pose, demos,
+    :func:`~gym_drex.fit.report.idle_scores` of its reward (reset pose, demos,
     ratio, as report.json's ``idle``)."""
     from gym_drex import Demonstrations
     from gym_drex._affine import compile_affine
     from gym_drex._format import CARD_FILENAME, MODEL_FILENAME
-    from gym_drex.training.report import idle_scores
+    from gym_drex.fit.report import idle_scores
 
     model_dir = Path(model_dir)
     report = json.loads((model_dir / "report.json").read_text())

@@ -58,7 +58,7 @@ def score_fit(
     import torch
 
     from gym_drex import FitConfig, fit
-    from gym_drex.training.report import pearson
+    from gym_drex.fit.report import pearson
 
     if str(HERE) not in sys.path:
         sys.path.insert(0, str(HERE))

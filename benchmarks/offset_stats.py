@@ -16,8 +16,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-import gym_drex.training.pipeline as pipeline
-from gym_drex.training.config import FitConfig
+import gym_drex.fit.pipeline as pipeline
+from gym_drex.fit.config import FitConfig
 
 
 def main() -> None:

@@ -1,6 +1,6 @@
 """``gym-drex fit`` with the input standardisation as it was before 2026-12-17.
 
-Until the twenty-first session, ``gym_drex.training.bc.input_stats`` gave every
+Until the twenty-first session, ``gym_drex.fit.bc.input_stats`` gave every
 dimension the scale ``std + 1e-6``, also a dimension that does not move in the data,
 which then reached the behaviour-cloned policy (and the reward net) as a jump of up
 to a million standard deviations the first time it moved. This script swaps that
@@ -30,8 +30,8 @@ def old_input_stats(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def main(argv: list[str]) -> int:
-    import gym_drex.training.bc as bc
-    import gym_drex.training.reward_net as reward_net
+    import gym_drex.fit.bc as bc
+    import gym_drex.fit.reward_net as reward_net
     from gym_drex.cli import main as cli_main
 
     bc.input_stats = old_input_stats  # the BC policy's standardisation

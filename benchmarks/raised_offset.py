@@ -51,7 +51,7 @@ def raised_offset(margin: float = 0.05) -> Iterator[list[dict]]:
         >>> with raised_offset(0.05) as decisions:  # doctest: +SKIP
         ...     fit("benchmarks/demos/hopper.npz", config=config, out_dir="runs/m")
     """
-    from gym_drex.training import pipeline
+    from gym_drex.fit import pipeline
 
     if margin < 0:
         raise ValueError(f"`margin` should be >= 0. Received {margin}")

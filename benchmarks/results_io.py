@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 # Appends as the grid runner does: on a fresh line after a torn one, flushed to disk.
-from gym_drex.training.bench import append_line as append_row
+from gym_drex.bench.grid import append_line as append_row
 
 __all__ = ["read_rows", "append_row", "onnx_file", "model_sha256"]
 

@@ -61,8 +61,8 @@ def shared_starts(config, *, same_start_pairs: bool = False) -> Iterator[None]:
     (and, with ``same_start_pairs``, pair only rollouts that share one, at equal times).
 
     Example:
-        >>> from gym_drex.training.config import FitConfig
-        >>> import gym_drex.training.pipeline as pipeline
+        >>> from gym_drex.fit.config import FitConfig
+        >>> import gym_drex.fit.pipeline as pipeline
         >>> cfg = FitConfig(noise_levels=2, rollouts_per_level=2, eval_rollouts_per_level=1)
         >>> act = lambda o: np.zeros((len(o), 1), np.float32)
         >>> with shared_starts(cfg):
@@ -71,9 +71,9 @@ def shared_starts(config, *, same_start_pairs: bool = False) -> Iterator[None]:
         >>> bool((rs[0].obs[0] == rs[2].obs[0]).all()), bool((rs[0].obs[0] == rs[1].obs[0]).all())
         (True, False)
     """
-    import gym_drex.training.pipeline as pipeline
-    import gym_drex.training.rollouts as rollouts
-    from gym_drex.training.preferences import Pairs
+    import gym_drex.fit.pipeline as pipeline
+    import gym_drex.fit.rollouts as rollouts
+    from gym_drex.fit.preferences import Pairs
 
     if same_start_pairs and config.still_pose_level is not None:
         raise ValueError(

@@ -20,12 +20,12 @@ import gymnasium as gym
 
 from gym_drex import RewardModel
 from gym_drex.demos import Demonstrations
-from gym_drex.training.report import idle_scores
+from gym_drex.fit.report import idle_scores
 
 
 def still_scores(model_dir: str | Path, demos: str | Path | None = None, steps: int = 200,
                  seed: int = 0) -> dict[str, float]:
-    """:func:`gym_drex.training.report.idle_scores` of a model folder's ONNX reward:
+    """:func:`gym_drex.fit.report.idle_scores` of a model folder's ONNX reward:
     the reset pose, a zero-action rollout and the demos (``demos``, default the
     folder's own ``demos.npz``), per step, and the ratio reset pose / demos. A fit
     writes the same figures, with its torch reward, to report.json (``idle``).

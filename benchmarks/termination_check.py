@@ -30,7 +30,7 @@ def main() -> None:
                     help="PPO settings, as `gym-drex train --ppo`")  # fmt: skip
     a = ap.parse_args()
 
-    from gym_drex.training.rl import resolve_target, train_policy
+    from gym_drex.bench.train import resolve_target, train_policy
 
     # Rows written before the key held the model's sha (the 2x256 MLP Hopper reward of
     # the first sessions) keep their old keys and never match a new one.

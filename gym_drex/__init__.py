@@ -21,6 +21,10 @@ __version__ = "0.1.0"
 
 from gym_drex.registration import make_env, register_models  # noqa: E402
 
+# `gym_drex.fit` is the fit/ package, whose module object is callable (see its docstring):
+# `gym_drex.fit(demos, ...)` runs the pipeline, importing torch on the call only.
+from gym_drex import fit  # noqa: E402
+
 __all__ = [
     "__version__",
     "Demonstrations",
@@ -41,9 +45,8 @@ _LAZY = {
     "RewardModel": "gym_drex.reward_model",
     "LearnedRewardWrapper": "gym_drex.wrappers",
     "LearnedRewardVectorWrapper": "gym_drex.wrappers",
-    "fit": "gym_drex.training.pipeline",
-    "FitConfig": "gym_drex.training.config",
-    "FitResult": "gym_drex.training.pipeline",
+    "FitConfig": "gym_drex.fit.config",
+    "FitResult": "gym_drex.fit.pipeline",
 }
 
 
@@ -51,10 +54,8 @@ def __getattr__(name: str) -> Any:
     if name in _LAZY:
         import importlib
 
-        if _LAZY[name].startswith("gym_drex.training.") and name != "FitConfig":
-            from gym_drex.training import require_torch
-
-            require_torch()
+        if name == "FitResult":
+            fit.require_torch()
 
         return getattr(importlib.import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'gym_drex' has no attribute {name!r}")

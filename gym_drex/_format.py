@@ -45,7 +45,7 @@ FORMAT_VERSION = 1
 MODEL_FILENAME = "model.onnx"
 CARD_FILENAME = "card.json"
 
-#: ``metadata_props`` keys written by :mod:`gym_drex.training.export` and read by
+#: ``metadata_props`` keys written by :mod:`gym_drex.fit.export` and read by
 #: :class:`gym_drex.RewardModel`. Every value is a string; JSON where structured.
 META_KEYS = {
     "format_version": "gym_drex.format_version",  # "1"

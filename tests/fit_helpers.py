@@ -4,7 +4,7 @@ import gymnasium as gym
 import numpy as np
 
 from gym_drex import Demonstrations
-from gym_drex.training.config import FitConfig
+from gym_drex.fit.config import FitConfig
 
 
 def pd_action(o: np.ndarray) -> np.ndarray:

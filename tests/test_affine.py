@@ -14,8 +14,8 @@ from gym_drex.store import bundled_models_dir
 from gym_drex.testing import make_linear_model, make_mlp_model
 
 torch = pytest.importorskip("torch")
-from gym_drex.training.export import save_onnx, to_onnx  # noqa: E402
-from gym_drex.training.reward_net import RewardEnsemble, RewardNet  # noqa: E402
+from gym_drex.fit.export import save_onnx, to_onnx  # noqa: E402
+from gym_drex.fit.reward_net import RewardEnsemble, RewardNet  # noqa: E402
 
 
 def _ort(path, obs, act=None):

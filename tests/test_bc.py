@@ -1,10 +1,10 @@
-"""Tests for gym_drex.training.bc: behaviour cloning and input standardisation."""
+"""Tests for gym_drex.fit.bc: behaviour cloning and input standardisation."""
 
 import numpy as np
 import pytest
 from gymnasium.spaces import Box, Discrete
 
-from gym_drex.training.bc import input_stats, train_bc
+from gym_drex.fit.bc import input_stats, train_bc
 
 
 def test_input_stats_gives_unit_scale_to_dims_that_do_not_move():

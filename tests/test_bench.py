@@ -1,5 +1,5 @@
-"""Tests of the benchmark grid (gym_drex/training/bench.py), its report
-(gym_drex/training/bench_report.py) and the ``gym-drex bench`` verb."""
+"""Tests of the benchmark grid (gym_drex/bench/grid.py), its report
+(gym_drex/bench/report.py) and the ``gym-drex bench`` verb."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ from pathlib import Path
 import pytest
 
 from gym_drex.cli import main
-from gym_drex.training.bench import Cell, Grid, done_cells, load_grid, read_results, run_grid
-from gym_drex.training.bench_report import PAPER_TABLE2, write_report
-from gym_drex.training.config import FIT_SEED_STRIDE
+from gym_drex.bench.grid import Cell, Grid, done_cells, load_grid, read_results, run_grid
+from gym_drex.bench.report import PAPER_TABLE2, write_report
+from gym_drex.fit.config import FIT_SEED_STRIDE
 
 pytest.importorskip("torch")
 
@@ -432,7 +432,7 @@ def test_a_failed_cell_does_not_stop_the_others(tmp_path):
 
 PARENT = """
 import concurrent.futures as cf, multiprocessing as mp, os, time
-from gym_drex.training import bench
+from gym_drex.bench import grid as bench
 
 if __name__ == "__main__":
     pool = cf.ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"),
@@ -516,7 +516,7 @@ def test_cli_bench_tiny_is_resumable(tiny_run, tmp_path, capsys):
 
 def test_the_progress_line_leads_with_the_kept_policy():
     """With selection on, a cell's line gives the kept policy's return, then the final's."""
-    from gym_drex.training.bench import _done_message
+    from gym_drex.bench.grid import _done_message
 
     line = _row("Hopper-v5", "improved", "ou", 3, 1834.5)
     assert _done_message(line).endswith(": true return 1834.5")
@@ -756,7 +756,7 @@ def test_report_needs_cell_lines_and_names_a_grid_that_does_not_load(tmp_path):
     with pytest.raises(ValueError, match=r"`--report` takes results JSONL files; '.*g.toml' "
                                          r"is a grid file"):
         from gym_drex.cli import build_parser
-        from gym_drex.commands.bench import run
+        from gym_drex.cli.bench import run
 
         run(build_parser().parse_args(["bench", "--report", str(tmp_path / "g.jsonl"),
                                        str(tmp_path / "g.toml")]))  # fmt: skip
@@ -823,7 +823,7 @@ def test_changed_fit_table_or_demos_reruns_cells(tmp_path):
     """A line whose fingerprint no longer matches the grid does not count as done."""
     import json
 
-    from gym_drex.training.bench import Grid, done_cells
+    from gym_drex.bench.grid import Grid, done_cells
 
     demos = tmp_path / "d.npz"
     demos.write_bytes(b"one")

@@ -246,8 +246,8 @@ def test_shared_starts_refits_from_shared_start_states(tmp_path, monkeypatch):
     import shared_starts
 
     import gym_drex
-    import gym_drex.training.pipeline as pipeline
-    from gym_drex.training.config import FitConfig
+    import gym_drex.fit.pipeline as pipeline
+    from gym_drex.fit.config import FitConfig
 
     demos = "tests/data/pendulum_demos.npz"
     tiny = [x for kv in TINY for x in ("--set", kv)]
@@ -277,10 +277,10 @@ def test_raised_offset_raises_the_absorbing_constant_where_the_guard_fires(monke
     import raised_offset
     import torch
 
-    import gym_drex.training.pipeline as pipeline
-    from gym_drex.training.preferences import SnippetBank
-    from gym_drex.training.reward_net import RewardEnsemble, RewardNet
-    from gym_drex.training.rollouts import Rollout
+    import gym_drex.fit.pipeline as pipeline
+    from gym_drex.fit.preferences import SnippetBank
+    from gym_drex.fit.reward_net import RewardEnsemble, RewardNet
+    from gym_drex.fit.rollouts import Rollout
 
     def case(after: float):
         """R(s') = s'[0]; both rollouts end at step 2. Before it, the calm one (level
@@ -330,8 +330,8 @@ def test_old_input_scale_restores_the_earlier_rule_for_both_standardisations(mon
     rule before the fix), in the BC policy's and the reward net's standardisation."""
     import numpy as np
 
-    import gym_drex.training.bc as bc
-    import gym_drex.training.reward_net as reward_net
+    import gym_drex.fit.bc as bc
+    import gym_drex.fit.reward_net as reward_net
 
     monkeypatch.syspath_prepend(str(BENCH))
     import old_input_scale

@@ -2,7 +2,7 @@ import dataclasses
 
 import pytest
 
-from gym_drex.training.config import FitConfig
+from gym_drex.fit.config import FitConfig
 
 
 def test_presets_are_the_design_table():
@@ -25,7 +25,7 @@ def test_a_baseline_recorded_before_the_released_code_options_is_not_the_preset_
     """A drex config recorded before short_rollouts, pairs_per_net and decay_biases
     existed ran with them off: read back, it says so, and it no longer matches the
     preset, so a grid reruns that cell instead of taking it as done."""
-    from gym_drex.training.bench import knobs_match
+    from gym_drex.bench.grid import knobs_match
 
     old = FitConfig.drex().to_dict()
     for knob in ("short_rollouts", "pairs_per_net", "decay_biases"):

@@ -1,4 +1,4 @@
-"""Tests of gym_drex/training/export.py: the ONNX graph against torch."""
+"""Tests of gym_drex/fit/export.py: the ONNX graph against torch."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from gym_drex.training.export import check_parity, to_onnx  # noqa: E402
-from gym_drex.training.reward_net import RewardEnsemble, RewardNet  # noqa: E402
+from gym_drex.fit.export import check_parity, to_onnx  # noqa: E402
+from gym_drex.fit.reward_net import RewardEnsemble, RewardNet  # noqa: E402
 
 
 def _linear_ensemble(size: float) -> RewardEnsemble:

@@ -1,4 +1,4 @@
-"""Tests of gym_drex/training/_mujoco.py: MuJoCo's C warnings routed to Python."""
+"""Tests of gym_drex/fit/_mujoco.py: MuJoCo's C warnings routed to Python."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import gymnasium as gym
 import mujoco
 import pytest
 
-from gym_drex.training._mujoco import MujocoWarning, mujoco_warnings_once
+from gym_drex.fit._mujoco import MujocoWarning, mujoco_warnings_once
 
 # mujoco 4 warns about HalfCheetah's XML (`settotalmass`) each time the model is compiled.
 pytestmark = pytest.mark.skipif(
@@ -54,8 +54,8 @@ def test_someone_elses_handler_is_left_alone():
 def test_bench_reads_its_grid_with_the_handler_on(monkeypatch, tmp_path):
     """`gym-drex bench` makes a grid's envs in the parent process (to check its action
     spaces): that happens with the handler installed, for a run and for --report."""
-    import gym_drex.training.bench as bench
-    import gym_drex.training.bench_report as bench_report
+    import gym_drex.bench.grid as bench
+    import gym_drex.bench.report as bench_report
     from gym_drex.cli import main
 
     seen: list[bool] = []

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from gymnasium.spaces import Box, Discrete
 
-from gym_drex.training.noise import ActionNoise
+from gym_drex.fit.noise import ActionNoise
 
 BOX = Box(-2.0, 2.0, (3,), np.float32)
 

@@ -14,7 +14,7 @@ from fit_helpers import pendulum_demos, tiny_config
 
 import gym_drex
 from gym_drex import FitConfig, RewardModel
-from gym_drex.training import pipeline
+from gym_drex.fit import pipeline
 
 FIXED = np.random.default_rng(99).normal(size=(64, 3)).astype(np.float32)
 
@@ -420,7 +420,7 @@ def test_a_bad_model_id_is_refused_before_any_work(demos, tmp_path):
 
 def _cartpole_demos():
     """Random-action CartPole episodes: its rollouts fall within a few dozen steps."""
-    from gym_drex.demonstrators import record
+    from gym_drex.sources import record
 
     g = np.random.default_rng(0)
     return record("CartPole-v1", lambda obs: int(g.integers(2)), n_episodes=4)
@@ -470,7 +470,7 @@ def test_the_released_drex_knobs_each_change_the_baseline_fit(monkeypatch):
 def test_require_torch_names_the_extra(monkeypatch):
     import importlib.util
 
-    from gym_drex.training import require_torch
+    from gym_drex.fit import require_torch
 
     real = importlib.util.find_spec
     def find_spec(name, *args):
@@ -631,9 +631,9 @@ def _offset_case(after_value: float, noisy: tuple[float, float] = (0.2, 0.2)):
     states score 0.5 (level 0) and ``noisy`` (level 0.9); after it, ``after_value``."""
     import torch
 
-    from gym_drex.training.preferences import SnippetBank
-    from gym_drex.training.reward_net import RewardEnsemble, RewardNet
-    from gym_drex.training.rollouts import Rollout
+    from gym_drex.fit.preferences import SnippetBank
+    from gym_drex.fit.reward_net import RewardEnsemble, RewardNet
+    from gym_drex.fit.rollouts import Rollout
 
     net = RewardNet(1, hidden=(), output="linear")
     with torch.no_grad():
@@ -722,8 +722,8 @@ def test_start_score_is_the_lower_of_the_reset_pose_and_zero_actions():
     zero-action rollout, the lower of the two; None without a Box action space."""
     import torch
 
-    from gym_drex.training.report import idle_scores
-    from gym_drex.training.reward_net import RewardEnsemble, RewardNet
+    from gym_drex.fit.report import idle_scores
+    from gym_drex.fit.reward_net import RewardEnsemble, RewardNet
 
     net = RewardNet(3, hidden=(), output="linear")  # Pendulum: R = cos(angle) - 2
     with torch.no_grad():

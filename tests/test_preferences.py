@@ -4,13 +4,13 @@ import numpy as np
 import pytest
 import torch
 
-from gym_drex.training.preferences import (
+from gym_drex.fit.preferences import (
     SnippetBank,
     discounted_sum,
     preference_loss,
     sample_pairs,
 )
-from gym_drex.training.rollouts import Rollout
+from gym_drex.fit.rollouts import Rollout
 
 
 def sig(x):

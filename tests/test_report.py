@@ -1,10 +1,10 @@
-"""gym_drex.training.report: correlations and the idle check."""
+"""gym_drex.fit.report: correlations and the idle check."""
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
-from gym_drex.training.report import fidelity, idle_scores, pearson, spearman
+from gym_drex.fit.report import fidelity, idle_scores, pearson, spearman
 
 
 def test_correlations_of_constant_or_tied_inputs():

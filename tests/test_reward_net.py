@@ -1,12 +1,12 @@
-"""Tests for gym_drex.training.reward_net: the reward nets and their training."""
+"""Tests for gym_drex.fit.reward_net: the reward nets and their training."""
 
 import numpy as np
 import pytest
 import torch
 
-from gym_drex.training.preferences import Pairs, SnippetBank, sample_pairs
-from gym_drex.training.reward_net import RewardEnsemble, RewardNet, _pair_values, train_reward
-from gym_drex.training.rollouts import Rollout
+from gym_drex.fit.preferences import Pairs, SnippetBank, sample_pairs
+from gym_drex.fit.reward_net import RewardEnsemble, RewardNet, _pair_values, train_reward
+from gym_drex.fit.rollouts import Rollout
 
 
 def _bank(constant_dim: bool = False, n_levels=(0.0, 0.0, 0.3, 0.3, 0.9, 0.9), seed=0):

@@ -1,4 +1,4 @@
-"""Tests of gym_drex/training/rl.py and the `train` verb (tiny PPO budgets)."""
+"""Tests of gym_drex/bench/train.py and the `train` verb (tiny PPO budgets)."""
 
 import json
 
@@ -7,7 +7,7 @@ from fit_helpers import pendulum_demos, tiny_config
 
 import gym_drex
 from gym_drex.cli import main
-from gym_drex.training.rl import (
+from gym_drex.bench.train import (
     _check_eval_env,
     _safe_policy_kwargs,
     evaluate_policy,
@@ -96,7 +96,7 @@ def test_a_registered_model_whose_card_widens_the_obs_is_refused(model_store):
 
 
 def test_ppo_overrides_are_plain_ppo_arguments():
-    from gym_drex.training.rl import check_ppo_overrides
+    from gym_drex.bench.train import check_ppo_overrides
 
     assert check_ppo_overrides({"target_kl": None, "normalize_advantage": False}) == {
         "target_kl": None, "normalize_advantage": False}
@@ -130,7 +130,7 @@ def test_vecnormalize_discounts_with_the_overridden_gamma(monkeypatch):
 def test_train_policy_routes_mujoco_warnings(monkeypatch):
     import mujoco
 
-    from gym_drex.training import rl
+    from gym_drex.bench import train as rl
 
     seen = []
 
@@ -274,7 +274,7 @@ def test_ppo_tries_keep_the_run_whose_kept_policy_scores_best(pendulum_model, tm
 def test_rescoring_scores_the_kept_policy_on_other_starts(pendulum_model, tmp_path):
     import drex_test_envs  # noqa: F401  (DrexTestNoisyPendulum-v0: Pendulum, noise reward)
 
-    from gym_drex.training.rl import RESCORE_SEED
+    from gym_drex.bench.train import RESCORE_SEED
 
     kw = dict(timesteps=256, eval_episodes=2, ppo="sb3", seed=3, select_every=128,
               select_episodes=2, ppo_kwargs={"n_steps": 128, "batch_size": 64})  # fmt: skip
@@ -312,7 +312,7 @@ def test_rescoring_scores_the_kept_policy_on_other_starts(pendulum_model, tmp_pa
 def test_ppo_tries_compare_the_rescore_where_the_two_scores_disagree(monkeypatch):
     # Made-up runs whose kept scores and rescores order them oppositely: the rule
     # follows the rescore when it is on, the kept score otherwise.
-    import gym_drex.training.rl as rl
+    import gym_drex.bench.train as rl
 
     def fake_run(*, seed, rescore_episodes, **_):
         best, again = {0: (200.0, 60.0), 1000: (150.0, 140.0)}[seed]

@@ -2,7 +2,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from gym_drex.training.rollouts import collect_rollouts, make_rollout_env
+from gym_drex.fit.rollouts import collect_rollouts, make_rollout_env
 
 
 def zeros(n_act):

@@ -10,8 +10,8 @@ from fit_helpers import tiny_config
 
 import gym_drex
 from gym_drex import Demonstrations, LearnedRewardWrapper, RewardModel
-from gym_drex.training.bc import train_bc
-from gym_drex.training.rl import resolve_target, train_policy
+from gym_drex.fit.bc import train_bc
+from gym_drex.bench.train import resolve_target, train_policy
 
 
 def record(env_id, policy, n=2, steps=80):

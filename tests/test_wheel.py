@@ -83,7 +83,7 @@ def test_wheel_is_small_and_carries_the_models(wheel):
         assert "gym_drex/models/halfcheetah/model.onnx" in names
         card = json.loads(zf.read("gym_drex/models/halfcheetah/card.json"))
         assert card["id"] == "DREX-HalfCheetah-v0"
-        assert "gym_drex/__init__.py" in names and "gym_drex/training/bench.py" in names
+        assert "gym_drex/__init__.py" in names and "gym_drex/bench/grid.py" in names
     # nothing that is not meant to ship
     junk = [n for n in names if "__pycache__" in n or n.endswith((".pyc", ".tmp"))
             or n.startswith(("tests/", "benchmarks/", "runs/", "scratch/"))]  # fmt: skip

@@ -25,9 +25,9 @@ import gymnasium as gym
 import numpy as np
 
 from gym_drex._format import atomic_write
-from gym_drex.training._mujoco import mujoco_warnings_once
-from gym_drex.training.config import FIT_SEED_STRIDE
-from gym_drex.training.report import library_versions
+from gym_drex.fit._mujoco import mujoco_warnings_once
+from gym_drex.fit.config import FIT_SEED_STRIDE
+from gym_drex.fit.report import library_versions
 
 __all__ = [
     "ppo_hyperparams", "resolve_target", "Target", "train_policy", "evaluate_policy",
@@ -325,7 +325,7 @@ def evaluate_policy(
         (2, [200, 200], ['true_mean', 'true_returns', 'true_std'])
     """
     from gym_drex.reward_model import RewardModel
-    from gym_drex.training.rollouts import flatten_obs
+    from gym_drex.fit.rollouts import flatten_obs
 
     rm = None if reward_model is None else RewardModel.load(reward_model)
     env = gym.make(env_id)
@@ -545,7 +545,7 @@ def policy_paths(save_policy: str | os.PathLike) -> dict[str, Path]:
 def _save_trained(model, normalizer, paths: dict[str, Path], part: str) -> dict[str, str]:
     """Write ``model`` to ``paths[part]`` and, if it normalises observations, the
     normaliser's statistics to ``paths[part + "_obs_norm"]``; the paths written."""
-    from gym_drex.demonstrators import save_policy
+    from gym_drex.sources import save_policy
 
     out = {part: str(save_policy(model, paths[part]))}
     if normalizer is not None and normalizer.norm_obs:
@@ -641,7 +641,7 @@ def load_trained_policy(path: str | os.PathLike) -> TrainedPolicy:
         >>> action.shape
         (1,)
     """
-    from gym_drex.demonstrators import load_policy
+    from gym_drex.sources import load_policy
 
     final = Path(path)
     final = final if final.suffix or final.exists() else final.with_suffix(".zip")
@@ -833,8 +833,8 @@ def _init_try_worker(modules: tuple[str, ...], parent: int) -> None:
     import importlib
     import warnings
 
-    from gym_drex.training._mujoco import MujocoWarning
-    from gym_drex.training.bench import _init_local_worker
+    from gym_drex.fit._mujoco import MujocoWarning
+    from gym_drex.bench.grid import _init_local_worker
 
     _init_local_worker(parent)  # one torch thread; a killed parent leaves no run going
     # The parent made the same envs before the pool (the evaluation check) and showed

@@ -55,11 +55,11 @@ def run(args: argparse.Namespace) -> int:
         ...
         ValueError: `grid` is required unless --report is given
     """
-    from gym_drex.training import require_torch
-    from gym_drex.training._mujoco import mujoco_warnings_once
+    from gym_drex.fit import require_torch
+    from gym_drex.fit._mujoco import mujoco_warnings_once
 
     if args.report:
-        from gym_drex.training.bench_report import write_report
+        from gym_drex.bench.report import write_report
 
         grids = [args.grid] if args.grid else None  # the planned cells, when given
         toml = [r for r in args.report if str(r).endswith(".toml")]
@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     require_torch()
     from pathlib import Path
 
-    from gym_drex.training.bench import load_grid, run_grid
+    from gym_drex.bench.grid import load_grid, run_grid
 
     with mujoco_warnings_once():
         grid = load_grid(args.grid)

@@ -1,6 +1,6 @@
 """The ``gym-drex`` command line.
 
-Each verb lives in :mod:`gym_drex.commands` as a module with ``add_parser(subparsers)``
+Each verb lives in :mod:`gym_drex.cli` as a module with ``add_parser(subparsers)``
 and ``run(args) -> int``. Verb modules import nothing heavy at import time, so
 ``gym-drex --help`` and the runtime verbs (``models``) never load torch.
 
@@ -42,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"gym-drex {__version__}")
     sub = parser.add_subparsers(dest="verb", metavar="VERB")
     for verb in _VERBS:
-        importlib.import_module(f"gym_drex.commands.{verb}").add_parser(sub)
+        importlib.import_module(f"gym_drex.cli.{verb}").add_parser(sub)
     return parser
 
 

@@ -1,7 +1,7 @@
 """``gym-drex bench``: a grid of envs x reward variants x noise types x seeds.
 
 Each cell fits a reward (``improved`` or ``drex`` preset; none for ``oracle``), trains
-PPO on it (:func:`gym_drex.training.rl.train_policy`) and evaluates on the true
+PPO on it (:func:`gym_drex.bench.train.train_policy`) and evaluates on the true
 reward. A finished cell appends one JSON line to the results file, written by the
 parent process only, flushed and fsynced; a rerun skips cells already there, so a
 grid stopped at any moment continues where it left off.
@@ -38,15 +38,15 @@ VARIANTS = ("improved", "drex", "oracle")
 PRESET_NOISE = "preset"
 #: A grid's ``ppo`` key: the RL Zoo's tuned settings for the env (the default, Table 2's
 #: protocol) or SB3's defaults plus VecNormalize
-#: (see :func:`~gym_drex.training.rl.ppo_hyperparams`).
+#: (see :func:`~gym_drex.bench.train.ppo_hyperparams`).
 PPO_SETTINGS = ("zoo", "sb3")
 
 
 @functools.cache
 def _watches_termination(env_id: str, fixed_horizon: bool) -> bool:
-    """:func:`~gym_drex.training.rollouts.watches_termination`, False for an env that
+    """:func:`~gym_drex.fit.rollouts.watches_termination`, False for an env that
     cannot be resolved (:func:`load_grid` reports unknown envs)."""
-    from gym_drex.training.rollouts import watches_termination
+    from gym_drex.fit.rollouts import watches_termination
 
     try:
         return watches_termination(env_id, fixed_horizon)
@@ -162,7 +162,7 @@ class Grid:
             >>> g.noises("drex"), g.noises("improved"), g.noises("improved", "CartPole-v1")
             (['epsilon'], ['ou', 'epsilon'], ['epsilon'])
         """
-        from gym_drex.training.config import FitConfig, noise_for_actions
+        from gym_drex.fit.config import FitConfig, noise_for_actions
 
         out: list[str] = []
         for n in self.noise:
@@ -239,7 +239,7 @@ class Grid:
         """
         if cell.variant == "oracle":
             return None
-        from gym_drex.training.config import FitConfig, offset_for_env
+        from gym_drex.fit.config import FitConfig, offset_for_env
 
         cfg = FitConfig.preset(cell.variant, **{**self.fit, "seed": cell.seed, "noise": cell.noise})
         offset = offset_for_env(cfg.offset, _watches_termination(cell.env_id, cfg.fixed_horizon))
@@ -282,7 +282,7 @@ def load_grid(path: str | os.PathLike, *, check_envs: bool = True) -> Grid:
     table of FitConfig knobs applied to every fitted cell, a ``[ppo_kwargs]`` table of
     PPO overrides, ``select_every`` / ``select_episodes`` (off / 5: keep the policy
     that scores best on the training reward too, see
-    :func:`~gym_drex.training.rl.train_policy`), ``rescore_episodes`` (0; K: score the
+    :func:`~gym_drex.bench.train.train_policy`), ``rescore_episodes`` (0; K: score the
     kept policy again on K other starts, which ``ppo_tries`` then compares; needs
     ``select_every``), ``ppo_seed_offset`` (0: PPO's seed
     is the cell's seed; N: seed + N, the same fits trained with other PPO seeds), and
@@ -374,7 +374,7 @@ def load_grid(path: str | os.PathLike, *, check_envs: bool = True) -> Grid:
     if bad:
         raise ValueError(f"`variants` in {path.name} should be among {VARIANTS}. Received {bad}")
     noise = str_list("noise", [PRESET_NOISE])
-    from gym_drex.training.config import NOISE_TYPES
+    from gym_drex.fit.config import NOISE_TYPES
 
     bad = [n for n in noise if n not in (PRESET_NOISE, *NOISE_TYPES)]
     if bad:
@@ -389,7 +389,7 @@ def load_grid(path: str | os.PathLike, *, check_envs: bool = True) -> Grid:
     for key in ("demos", "fit", "ppo_kwargs"):
         if not isinstance(data.get(key, {}), dict):
             raise ValueError(f"`{key}` in {path.name} should be a table ([{key}])")
-    from gym_drex.training.config import FitConfig
+    from gym_drex.fit.config import FitConfig
 
     knobs = {f.name for f in dataclasses.fields(FitConfig)}
     for key in data.get("fit", {}):  # checked for oracle-only grids too: it is fingerprinted
@@ -431,12 +431,12 @@ def load_grid(path: str | os.PathLike, *, check_envs: bool = True) -> Grid:
         ppo_tries=positive_int("ppo_tries", 1),
     )
     if grid.ppo_kwargs:
-        from gym_drex.training.rl import check_ppo_overrides
+        from gym_drex.bench.train import check_ppo_overrides
 
         check_ppo_overrides(grid.ppo_kwargs, f"[ppo_kwargs] in {path.name}")
     fitted = [v for v in variants if v != "oracle"]
     if fitted:
-        from gym_drex.training.config import FitConfig
+        from gym_drex.fit.config import FitConfig
 
         for key, source in (("seed", "seeds"), ("noise", "noise")):
             if key in grid.fit:
@@ -557,7 +557,7 @@ def config_matches(row: dict[str, Any], config: dict[str, Any] | None) -> bool:
 
 def knobs_match(recorded: dict[str, Any], config: dict[str, Any]) -> bool:
     """Whether a recorded FitConfig dict agrees with ``config`` on the knobs it has. A
-    knob of :data:`~gym_drex.training.config.LEGACY_KNOBS` it lacks is compared at its
+    knob of :data:`~gym_drex.fit.config.LEGACY_KNOBS` it lacks is compared at its
     old value; any other knob added since is assumed to default to the old behaviour.
 
     Example:
@@ -568,7 +568,7 @@ def knobs_match(recorded: dict[str, Any], config: dict[str, Any]) -> bool:
         >>> knobs_match({"seed": 0}, {"seed": 0, "offset": "absorbing"})
         False
     """
-    from gym_drex.training.config import with_legacy_knobs
+    from gym_drex.fit.config import with_legacy_knobs
 
     recorded = with_legacy_knobs(recorded)
     return all(recorded[k] == v for k, v in config.items() if k in recorded)
@@ -592,15 +592,15 @@ def run_cell(cell: Cell, grid: Grid, workdir: str, ppo_workers: int = 1) -> dict
     import torch
 
     torch.set_num_threads(1)
-    from gym_drex.training.config import FitConfig
-    from gym_drex.training.rl import Target, train_policy
+    from gym_drex.fit.config import FitConfig
+    from gym_drex.bench.train import Target, train_policy
 
     t0 = time.perf_counter()
     fit_info = None
     if cell.variant == "oracle":
         target = Target(cell.env_id, None, cell.env_id, {})
     else:
-        from gym_drex.training.pipeline import fit
+        from gym_drex.fit.pipeline import fit
 
         cfg = FitConfig.preset(cell.variant, **{**grid.fit, "seed": cell.seed, "noise": cell.noise})
         out = Path(workdir) / "models" / cell.key.replace("/", "__")
@@ -751,7 +751,7 @@ def run_grid(
     """
     if executor not in ("local", "ray"):
         raise ValueError(f"`executor` should be 'local' or 'ray'. Received {executor!r}")
-    from gym_drex.training.rl import check_positive_int
+    from gym_drex.bench.train import check_positive_int
 
     check_positive_int(ppo_workers, "ppo_workers")
     if workers is not None:

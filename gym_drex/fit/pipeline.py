@@ -1,4 +1,4 @@
-"""``gym_drex.training``: demonstrations in, an ONNX reward model out.
+"""``gym_drex.fit``: demonstrations in, an ONNX reward model out.
 
 The four D-REX stages read top to bottom in :func:`_fit_member`: behaviour cloning,
 noise injection, automatic ranking into snippet pairs, reward learning. :func:`fit`
@@ -29,19 +29,19 @@ import torch
 
 from gym_drex._format import CARD_FILENAME, MODEL_FILENAME, atomic_dir, space_to_json
 from gym_drex.demos import Demonstrations
-from gym_drex.training._mujoco import mujoco_warnings_once
-from gym_drex.training.bc import train_bc
-from gym_drex.training.config import (
+from gym_drex.fit._mujoco import mujoco_warnings_once
+from gym_drex.fit.bc import train_bc
+from gym_drex.fit.config import (
     TERMINATION_RULES,
     FitConfig,
     noise_for_actions,
     offset_for_env,
 )
-from gym_drex.training.export import check_parity, to_onnx
-from gym_drex.training.preferences import Pairs, SnippetBank, _flat_actions, sample_pairs
-from gym_drex.training.report import fidelity, idle_scores, library_versions, plot_report
-from gym_drex.training.reward_net import RewardEnsemble, _evaluate, train_reward
-from gym_drex.training.rollouts import (
+from gym_drex.fit.export import check_parity, to_onnx
+from gym_drex.fit.preferences import Pairs, SnippetBank, _flat_actions, sample_pairs
+from gym_drex.fit.report import fidelity, idle_scores, library_versions, plot_report
+from gym_drex.fit.reward_net import RewardEnsemble, _evaluate, train_reward
+from gym_drex.fit.rollouts import (
     Rollout,
     collect_rollouts,
     env_spec,
@@ -65,7 +65,7 @@ class FitResult:
         onnx_bytes: the serialised ONNX model.
 
     Example:
-        >>> from gym_drex.training.reward_net import RewardNet
+        >>> from gym_drex.fit.reward_net import RewardNet
         >>> res = FitResult(None, {}, {"id": "DREX-Pendulum-v0"},
         ...                 RewardEnsemble([RewardNet(3, hidden=(4,))]), b"")
         >>> res.card["id"], res.model_path
@@ -83,7 +83,7 @@ class FitResult:
         """Path of model.onnx, when written.
 
         Example:
-            >>> from gym_drex.training.reward_net import RewardNet
+            >>> from gym_drex.fit.reward_net import RewardNet
             >>> net = RewardEnsemble([RewardNet(3, hidden=(4,))])
             >>> FitResult(Path("out"), {}, {}, net, b"").model_path
             PosixPath('out/model.onnx')
@@ -94,7 +94,7 @@ class FitResult:
         """Learned rewards ``R(s'[, a])`` of a batch, with the torch model.
 
         Example:
-            >>> from gym_drex.training.reward_net import RewardNet
+            >>> from gym_drex.fit.reward_net import RewardNet
             >>> res = FitResult(None, {}, {}, RewardEnsemble([RewardNet(3, hidden=(4,))]), b"")
             >>> res.predict(np.zeros((2, 3), np.float32)).shape
             (2,)

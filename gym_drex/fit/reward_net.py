@@ -18,8 +18,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from gym_drex.training.bc import input_stats, mlp
-from gym_drex.training.preferences import Pairs, SnippetBank, discounted_sum, preference_loss
+from gym_drex.fit.bc import input_stats, mlp
+from gym_drex.fit.preferences import Pairs, SnippetBank, discounted_sum, preference_loss
 
 __all__ = ["RewardNet", "RewardEnsemble", "RewardTrainResult", "train_reward"]
 
@@ -188,8 +188,8 @@ def train_reward(
     ``weight_decay`` to the weight matrices only.
 
     Example:
-        >>> from gym_drex.training.rollouts import Rollout
-        >>> from gym_drex.training.preferences import sample_pairs
+        >>> from gym_drex.fit.rollouts import Rollout
+        >>> from gym_drex.fit.preferences import sample_pairs
         >>> g = np.random.default_rng(0); _ = torch.manual_seed(0)
         >>> rolls = [Rollout(g.normal(lv, 1, (31, 2)).astype(np.float32), np.zeros((30, 1)),
         ...                  np.zeros(30), lv, 30) for lv in (0.0, 0.0, 0.9, 0.9)]

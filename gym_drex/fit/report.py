@@ -1,6 +1,6 @@
 """Stage 6: how good is the learned reward? Metrics and the paper's Figures 1-2.
 
-The true reward appears here and only here (and in :mod:`gym_drex.training.rollouts`,
+The true reward appears here and only here (and in :mod:`gym_drex.fit.rollouts`,
 which records it): it is compared with the learned reward on held-out rollouts,
 never fed back into learning.
 """

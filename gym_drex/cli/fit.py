@@ -1,6 +1,6 @@
 """``gym-drex fit demos.npz -o DIR``: learn a reward model from demonstrations.
 
-One ``--option`` per :class:`~gym_drex.training.config.FitConfig` field, generated
+One ``--option`` per :class:`~gym_drex.fit.config.FitConfig` field, generated
 from the dataclass so the two never drift apart; an option left out keeps the
 preset's value.
 """
@@ -16,7 +16,7 @@ import types
 import typing
 from typing import Any
 
-from gym_drex.training.config import NOISE_TYPES, PRESETS, FitConfig
+from gym_drex.fit.config import NOISE_TYPES, PRESETS, FitConfig
 
 __all__ = ["add_parser", "run", "config_from_args", "import_env_modules", "parse_env_kwargs"]
 
@@ -192,10 +192,10 @@ def run(args: argparse.Namespace) -> int:
     """
     import_env_modules(args.env_module)
     config = config_from_args(args)
-    from gym_drex.training import require_torch
+    from gym_drex.fit import require_torch
 
     require_torch()
-    from gym_drex.training.pipeline import fit
+    from gym_drex.fit.pipeline import fit
 
     argv = getattr(args, "argv", None)
     command = None if argv is None else "gym-drex " + " ".join(shlex.quote(a) for a in argv)

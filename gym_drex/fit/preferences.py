@@ -12,8 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from gym_drex.training.config import SHORT_ROLLOUTS
-from gym_drex.training.rollouts import Rollout
+from gym_drex.fit.config import SHORT_ROLLOUTS
+from gym_drex.fit.rollouts import Rollout
 
 __all__ = ["Pairs", "sample_pairs", "discounted_sum", "preference_loss", "SnippetBank"]
 

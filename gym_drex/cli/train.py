@@ -38,7 +38,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--save-policy", default=None, metavar="ZIP",
         help="save the final PPO policy here (SB3 zip), the kept one (--select-every) as "
         "<stem>.selected.zip, and their observation statistics as <stem>[.selected]"
-        ".obs_norm.npz where PPO normalised them; gym_drex.training.rl.load_trained_policy "
+        ".obs_norm.npz where PPO normalised them; gym_drex.bench.train.load_trained_policy "
         "reads them back",
     )  # fmt: skip
     p.add_argument(
@@ -83,13 +83,13 @@ def run(args: argparse.Namespace) -> int:
         ...
         ValueError: --workers 2 runs PPO tries side by side; it needs --ppo-tries 2 or more...
     """
-    from gym_drex.commands.fit import import_env_modules, parse_env_kwargs, parse_json_object
+    from gym_drex.cli.fit import import_env_modules, parse_env_kwargs, parse_json_object
 
     import_env_modules(args.env_module)
-    from gym_drex.training import require_torch
+    from gym_drex.fit import require_torch
 
     require_torch()
-    from gym_drex.training.rl import resolve_target, train_policy
+    from gym_drex.bench.train import resolve_target, train_policy
 
     if args.workers > 1 and args.ppo_tries == 1:
         raise ValueError(f"--workers {args.workers} runs PPO tries side by side; it needs "

@@ -5,7 +5,7 @@ every HalfCheetah env that Gymnasium builds prints a deprecation notice (its XML
 ``settotalmass``), and a fit builds 140 of them, which buries the fit's own summary.
 Routed through :mod:`warnings`, each distinct message shows once, and it can be
 filtered like any other: ``warnings.filterwarnings("ignore",
-category=gym_drex.training.MujocoWarning)``.
+category=gym_drex.fit.MujocoWarning)``.
 """
 
 from __future__ import annotations

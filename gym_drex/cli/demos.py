@@ -141,12 +141,12 @@ def run(args: argparse.Namespace) -> int:
         ...
         ValueError: `ENV` is required with --policy and --train-timesteps
     """
-    from gym_drex import demonstrators
+    from gym_drex import sources as demonstrators
 
     if not args.quiet:
         handler = logging.StreamHandler(sys.stderr)
         handler.setFormatter(logging.Formatter("gym-drex demos: %(message)s"))
-        log = logging.getLogger("gym_drex.demonstrators")
+        log = logging.getLogger("gym_drex.sources")
         log.addHandler(handler)
         log.setLevel(logging.INFO)
     else:
@@ -155,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
         return _run(args, demonstrators)
     finally:
         if handler is not None:
-            logging.getLogger("gym_drex.demonstrators").removeHandler(handler)
+            logging.getLogger("gym_drex.sources").removeHandler(handler)
 
 
 def _run(args: argparse.Namespace, demonstrators) -> int:  # noqa: ANN001
@@ -177,12 +177,12 @@ def _run(args: argparse.Namespace, demonstrators) -> int:  # noqa: ANN001
     _check_free(args.output, "--output", args.force)
     if args.save_policy:
         _check_free(args.save_policy, "--save-policy", args.force)
-    from gym_drex.commands.fit import parse_json_object
+    from gym_drex.cli.fit import parse_json_object
 
     env_kwargs = parse_json_object(args.env_kwargs, "--env-kwargs")
     ppo_kwargs = parse_json_object(args.ppo_kwargs, "--ppo-kwargs")
     if ppo_kwargs:
-        from gym_drex.training.rl import check_ppo_overrides
+        from gym_drex.bench.train import check_ppo_overrides
 
         check_ppo_overrides(ppo_kwargs, "--ppo-kwargs")
     for module in args.env_module:

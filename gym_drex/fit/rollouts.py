@@ -22,7 +22,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from gym_drex.training.noise import ActionNoise
+from gym_drex.fit.noise import ActionNoise
 
 __all__ = [
     "Rollout", "collect_rollouts", "make_rollout_env", "flatten_obs", "env_spec",
@@ -166,7 +166,7 @@ def collect_rollouts(
     simulator then amplifies. So the same arguments give the same rollouts bit for
     bit, but another ``n_envs`` (or, with ``fixed_horizon=False``, other rollouts in
     the batch ending at other steps) can move a rollout. ``n_envs`` is part of
-    :class:`~gym_drex.training.config.FitConfig`, so a fit config reproduces.
+    :class:`~gym_drex.fit.config.FitConfig`, so a fit config reproduces.
 
     Args:
         act: greedy policy on a batch of flat observations ``(N, obs_dim)``.

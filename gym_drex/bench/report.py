@@ -1,7 +1,7 @@
 """``gym-drex bench --report``: tables and plots from the grid's results files.
 
 :func:`write_report` reads one or more results JSONL files (one line per finished
-cell, see :mod:`gym_drex.training.bench`) and writes a markdown report with
+cell, see :mod:`gym_drex.bench.grid`) and writes a markdown report with
 
 1. a Table 2 analogue per env (demonstrator, baseline D-REX, improved, oracle) with
    the source paper's values beside ours,
@@ -88,7 +88,7 @@ def _table2_noise(variant: str) -> str | None:
     """The noise type of a variant's Table 2 cells: its preset's own (None: oracle)."""
     if variant == "oracle":
         return None
-    from gym_drex.training.config import FitConfig
+    from gym_drex.fit.config import FitConfig
 
     return FitConfig.preset(variant).noise
 
@@ -96,7 +96,7 @@ def _table2_noise(variant: str) -> str | None:
 # --------------------------------------------------------------------------- reading
 def _read_rows(paths: Sequence[Path]) -> list[dict[str, Any]]:
     """Every complete cell line of the results files, in the order read."""
-    from gym_drex.training.bench import read_results
+    from gym_drex.bench.grid import read_results
 
     rows = []
     for row in read_results(paths, keep_all=True):
@@ -130,7 +130,7 @@ def _last_per_cell(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
 def _find_grids(paths: Sequence[Path], names: Iterable[str]) -> tuple[list, list[str]]:
     """Grid files named by the results, looked for beside them and in ../grids/; the
     grids, and a note for each name without a grid file that loads."""
-    from gym_drex.training.bench import load_grid
+    from gym_drex.bench.grid import load_grid
 
     grids, notes = [], []
     for name in sorted(set(names)):
@@ -150,7 +150,7 @@ def _find_grids(paths: Sequence[Path], names: Iterable[str]) -> tuple[list, list
 
 
 def _as_grid(g: Any):
-    from gym_drex.training.bench import Grid, load_grid
+    from gym_drex.bench.grid import Grid, load_grid
 
     return g if isinstance(g, Grid) else load_grid(g, check_envs=False)
 
@@ -602,7 +602,7 @@ def _superseded(
               "with other grid settings or demos (another fingerprint), or no longer "
               "planned by their grid.", "",
               "| cell | true return | why (then -> now) |", "|---|---:|---|"]  # fmt: skip
-    from gym_drex.training.config import with_legacy_knobs
+    from gym_drex.fit.config import with_legacy_knobs
 
     for r, why in sorted(rows, key=lambda t: (t[0]["cell"], str(t[0].get("finished", "")))):
         key = (r["cell"], int(r["timesteps"]))
@@ -632,7 +632,7 @@ def _fingerprint(grid: Any, cell: Any) -> str | None:
 def _preset_config(row: dict[str, Any]) -> dict[str, Any] | None:
     """The fit config the row's cell gets from its preset today (no ``[fit]`` table), or
     None where that cannot be worked out (an unknown variant, noise or env)."""
-    from gym_drex.training.bench import Cell, Grid
+    from gym_drex.bench.grid import Cell, Grid
 
     try:
         cell = Cell(str(row["env_id"]), str(row["variant"]), row.get("noise"), int(row["seed"]))
@@ -705,7 +705,7 @@ def write_report(
     ``REPORT-<grid>.md`` when every line comes from one grid, else ``report.md``,
     written with its plot ``<report>-returns.png`` into ``out_dir``
     (default: the first results file's folder). The planned cells come from ``grids``
-    (:class:`~gym_drex.training.bench.Grid` objects or grid files) or, by default, from
+    (:class:`~gym_drex.bench.grid.Grid` objects or grid files) or, by default, from
     the grid files named by the results, looked for beside them and in ``../grids/``.
 
     Example:
@@ -759,7 +759,7 @@ def write_report(
         )
     # Lines fitted with other knobs than the grid's presets give now (a preset's
     # defaults changed since) stay in the results file but are left out of the tables.
-    from gym_drex.training.bench import config_matches
+    from gym_drex.bench.grid import config_matches
 
     configs: dict[tuple[str, int], dict[str, Any]] = {}
     planned_by: dict[tuple[str, int], str] = {}

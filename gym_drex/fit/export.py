@@ -21,7 +21,7 @@ import torch
 from onnx import TensorProto, helper, numpy_helper
 
 from gym_drex._format import FORMAT_VERSION, META_KEYS, atomic_write
-from gym_drex.training.reward_net import RewardEnsemble
+from gym_drex.fit.reward_net import RewardEnsemble
 
 __all__ = ["to_onnx", "check_parity", "save_onnx", "OPSET"]
 
@@ -40,7 +40,7 @@ def to_onnx(
         scale: constant multiplied into the output.
 
     Example:
-        >>> from gym_drex.training.reward_net import RewardNet
+        >>> from gym_drex.fit.reward_net import RewardNet
         >>> m = RewardEnsemble([RewardNet(3, hidden=(4,))])
         >>> proto = to_onnx(m, {"env_id": "Pendulum-v1"})
         >>> [i.name for i in proto.graph.input], [o.name for o in proto.graph.output]
@@ -122,7 +122,7 @@ def check_parity(
     shows on every row, small rewards included.
 
     Example:
-        >>> from gym_drex.training.reward_net import RewardNet
+        >>> from gym_drex.fit.reward_net import RewardNet
         >>> m = RewardEnsemble([RewardNet(3, hidden=(4,))])
         >>> check_parity(m, to_onnx(m, {}), np.ones((5, 3), np.float32)) < 1e-5
         True
@@ -157,7 +157,7 @@ def save_onnx(proto: onnx.ModelProto, path: str | Path) -> str:
 
     Example:
         >>> import tempfile, pathlib
-        >>> from gym_drex.training.reward_net import RewardNet
+        >>> from gym_drex.fit.reward_net import RewardNet
         >>> p = pathlib.Path(tempfile.mkdtemp()) / "model.onnx"
         >>> len(save_onnx(to_onnx(RewardEnsemble([RewardNet(2, hidden=(3,))]), {}), p))
         64

@@ -1,4 +1,4 @@
-"""Tests for gym_drex/demonstrators.py and the `gym-drex demos` verb."""
+"""Tests for gym_drex/sources.py and the `gym-drex demos` verb."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from gymnasium import spaces
 
 from gym_drex import Demonstrations
 from gym_drex.cli import main
-from gym_drex.demonstrators import from_minari, load_policy, record, save_policy
+from gym_drex.sources import from_minari, load_policy, record, save_policy
 
 # Small PPO rollouts keep training tests to a second or two.
 TINY_PPO = {"n_steps": 64, "batch_size": 32, "n_epochs": 1}
@@ -104,7 +104,7 @@ def test_record_float32_and_errors():
 
 def test_train_demonstrator_tiny(tmp_path):
     pytest.importorskip("stable_baselines3")
-    from gym_drex.demonstrators import train_demonstrator
+    from gym_drex.sources import train_demonstrator
 
     model = train_demonstrator("Pendulum-v1", timesteps=256, seed=1, ppo_kwargs=TINY_PPO)
     info = model.gym_drex_info
@@ -156,7 +156,7 @@ def test_load_policy_errors(tmp_path):
 def test_missing_sb3_names_the_extra(monkeypatch):
     import builtins
 
-    from gym_drex import demonstrators
+    from gym_drex import sources as demonstrators
 
     real = builtins.__import__
 
@@ -356,7 +356,7 @@ def test_demos_side_does_not_import_torch():
     import sys
 
     code = (
-        "import sys, gym_drex.demos, gym_drex.demonstrators, gym_drex.commands.demos; "
+        "import sys, gym_drex.demos, gym_drex.sources, gym_drex.cli.demos; "
         "from gym_drex.cli import build_parser; build_parser(); "
         "assert 'torch' not in sys.modules and 'stable_baselines3' not in sys.modules"
     )

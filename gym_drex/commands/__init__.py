@@ -1,1 +1,0 @@
-"""One module per ``gym-drex`` verb: ``add_parser(subparsers)`` and ``run(args) -> int``."""
