@@ -10,20 +10,19 @@ Example:
     >>> import gymnasium as gym
     >>> import gym_drex
     >>> gym_drex.__version__
-    '0.1.0'
+    '1.0.0'
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-__version__ = "0.1.0"
-
-from gym_drex.registration import make_env, register_models  # noqa: E402
+__version__ = "1.0.0"
 
 # `gym_drex.fit` is the fit/ package, whose module object is callable (see its docstring):
 # `gym_drex.fit(demos, ...)` runs the pipeline, importing torch on the call only.
 from gym_drex import fit  # noqa: E402
+from gym_drex.registration import make_env, register_models  # noqa: E402
 
 __all__ = [
     "__version__",

@@ -1,6 +1,6 @@
 """A numpy evaluator for reward graphs that are affine maps with tanh outputs.
 
-The improved preset's reward net (and every bundled model but PointMaze's MLP) is
+The improved preset's reward net (every bundled model has one) is
 input normalisation, a linear layer, a tanh and an output shift/scale. For such a
 small graph most of an onnxruntime call is its fixed per-call cost (about 5-10 us,
 more between two MuJoCo steps than in a tight loop), which is 10-20% of a MuJoCo
@@ -464,6 +464,33 @@ class AffineTanh:
             return out.astype(np.float32)
         with np.errstate(over="ignore"):  # beyond float32's range: inf, as onnxruntime's
             return out.astype(np.float32)
+
+    def agrees(self, obs: np.ndarray, act: np.ndarray | None, want: np.ndarray) -> bool:
+        """Whether this form gives the rewards ``want`` (onnxruntime's) on ``obs`` (and
+        ``act``), through both :meth:`batch` and :meth:`one` (on the first four rows).
+
+        onnxruntime sums in float32, so the tolerance scales with the size of the terms
+        summed (:meth:`magnitude`); NaN agrees with NaN.
+
+        Example:
+            >>> f = AffineTanh(np.array([[1.0]]), np.array([0.0]), np.array([False]),
+            ...                np.array([1.0]), 0.0, obs_dim=1)
+            >>> x = np.array([[1.0], [2.0]])
+            >>> f.agrees(x, None, np.array([1.0, 2.0])), f.agrees(x, None, np.array([1.0, 3.0]))
+            (True, False)
+        """
+        got = self.batch(obs, act).astype(np.float64)
+        if want.shape != got.shape:
+            return False
+        tol = 1e-5 * (1.0 + np.abs(want) + self.magnitude(obs, act))
+        nan = np.isnan(got) & np.isnan(want)
+        if not np.all((np.abs(got - want) <= tol) | nan):
+            return False
+        for i in range(min(4, len(obs))):
+            v = self.one(obs[i].astype(np.float64), None if act is None else act[i])
+            if v is None or not (abs(v - want[i]) <= tol[i] or (math.isnan(v) and nan[i])):
+                return False
+        return True
 
     def values(self, obs: np.ndarray, act: np.ndarray | None = None) -> np.ndarray:
         """The float64 rewards of ``(N, obs_dim)`` rows, as :meth:`one` computes them

@@ -17,6 +17,7 @@ with :func:`gymnasium.spaces.flatten` in the space's own key order.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
 import tempfile
@@ -37,6 +38,7 @@ __all__ = [
     "flat_dim",
     "atomic_write",
     "atomic_dir",
+    "sha256_file",
 ]
 
 #: Version of the ONNX metadata / card.json format. Bump on incompatible change.
@@ -129,6 +131,23 @@ def flat_dim(space: spaces.Space) -> int:
     return int(spaces.flatdim(space))
 
 
+def sha256_file(path: str | os.PathLike) -> str:
+    """Hex sha256 of a file, as ``card.json`` records it for ``model.onnx``.
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> p = pathlib.Path(tempfile.mkdtemp()) / "x"
+        >>> _ = p.write_bytes(b"")
+        >>> sha256_file(p)[:8]
+        'e3b0c442'
+    """
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
@@ -188,7 +207,7 @@ def atomic_dir(path: str | os.PathLike, *, force: bool = False) -> Iterator[Path
     path = Path(path)
     if path.exists() and not force:
         raise FileExistsError(
-            f"`out_dir` {str(path)!r} already exists; pass force=True (or --force) to replace it"
+            f"`out_dir` {str(path)!r} already exists; pass `force=True` to replace it"
         )
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))

@@ -38,11 +38,8 @@ Example:
 
 from __future__ import annotations
 
-import difflib
 import json
 import os
-import warnings
-import zipfile
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,295 +48,22 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from gym_drex._format import atomic_write, space_to_json, spaces_compatible
+from gym_drex._demos_checks import (
+    ARRAYS_OPTIONAL,
+    JSON_KEYS,
+    SCHEMA_VERSION,
+    DemonstrationsError,
+    as_array,
+    check_env,
+    is_flat_box,
+    parse_raw,
+    read_npz,
+    suggest,
+    validate_fields,
+)
+from gym_drex._format import atomic_write, space_to_json
 
 __all__ = ["Demonstrations", "DemonstrationsError", "SCHEMA_VERSION", "flatten_batch"]
-
-#: Version of the demos.npz layout written by :meth:`Demonstrations.save`.
-SCHEMA_VERSION = 1
-
-_REQUIRED = ("obs", "acts", "lengths", "env_id", "schema_version")
-_ARRAYS_OPTIONAL = ("rews", "terminations", "truncations")
-_JSON_KEYS = ("env_kwargs", "obs_space", "act_space", "meta")
-_KNOWN = _REQUIRED + _ARRAYS_OPTIONAL + _JSON_KEYS
-
-# Names other libraries use for the same data (D4RL, Minari, imitation, RLDS), tried
-# before difflib, which cannot see that "observations" means "obs".
-_ALIASES = {
-    "observations": "obs",
-    "observation": "obs",
-    "states": "obs",
-    "actions": "acts",
-    "action": "acts",
-    "rewards": "rews",
-    "reward": "rews",
-    "rew": "rews",
-    "episode_lengths": "lengths",
-    "ep_lens": "lengths",
-    "lens": "lengths",
-    "terminals": "terminations",
-    "terminated": "terminations",
-    "dones": "terminations",
-    "timeouts": "truncations",
-    "truncated": "truncations",
-    "env": "env_id",
-    "env_name": "env_id",
-    "version": "schema_version",
-}
-
-
-class DemonstrationsError(ValueError):
-    """A demos file or :class:`Demonstrations` object is malformed or does not fit an env.
-
-    A subclass of :class:`ValueError`; the message names the file, the key, what was
-    expected and what was found.
-
-    Example:
-        >>> issubclass(DemonstrationsError, ValueError)
-        True
-    """
-
-
-def _suggest(name: str, candidates: Sequence[str]) -> str | None:
-    low = name.lower()
-    if low in _ALIASES and _ALIASES[low] in candidates:
-        return _ALIASES[low]
-    match = difflib.get_close_matches(low, list(candidates), n=1, cutoff=0.6)
-    return match[0] if match else None
-
-
-def _space_json_flatdim(desc: Mapping[str, Any]) -> int:
-    """Flattened size of a :func:`space_to_json` description."""
-    kind = desc.get("type")
-    if kind == "Box":
-        return int(np.prod(desc["shape"], dtype=np.int64))
-    if kind in ("Discrete", "MultiBinary"):
-        return int(desc["n"])
-    if kind == "MultiDiscrete":
-        return int(sum(desc["nvec"]))
-    if kind == "Dict":
-        return sum(_space_json_flatdim(s) for s in desc["spaces"].values())
-    if kind == "Tuple":
-        return sum(_space_json_flatdim(s) for s in desc["spaces"])
-    raise ValueError(f"unknown space type {kind!r}")
-
-
-def _is_numeric(a: np.ndarray) -> bool:
-    return a.dtype.kind in "biuf"
-
-
-def _as_array(name: str, value: Any, where: str) -> np.ndarray:
-    if isinstance(value, np.ndarray):
-        arr = value
-    else:
-        try:
-            arr = np.asarray(value)
-        except ValueError as e:  # ragged nested lists
-            raise DemonstrationsError(
-                f"`{name}` in {where} could not be turned into an array ({e}); "
-                f"concatenate the episodes into one rectangular array"
-            ) from None
-    if arr.dtype == object:
-        raise DemonstrationsError(
-            f"`{name}` in {where} is an object array; gym-drex stores only plain numeric "
-            f"arrays (no pickled data). Convert it with np.asarray(..., dtype=np.float32)"
-        )
-    return arr
-
-
-def _check_finite(name: str, arr: np.ndarray, where: str) -> None:
-    if arr.dtype.kind != "f":
-        return
-    bad = ~np.isfinite(arr)
-    if bad.any():
-        flat = np.flatnonzero(bad.reshape(len(arr), -1).any(axis=1)) if arr.ndim else [0]
-        kinds = []
-        if np.isnan(arr).any():
-            kinds.append("NaN")
-        if np.isinf(arr).any():
-            kinds.append("inf")
-        raise DemonstrationsError(
-            f"`{name}` in {where} contains {' and '.join(kinds)} "
-            f"({int(bad.sum())} values, first in row {int(flat[0])}); "
-            f"expected finite values only"
-        )
-
-
-def _validate_fields(f: dict[str, Any], where: str) -> dict[str, Any]:
-    """Check one set of fields for internal consistency; return them normalised."""
-    out = dict(f)
-    # lengths first: every other shape is measured against it.
-    lengths = _as_array("lengths", f["lengths"], where)
-    if lengths.ndim != 1:
-        raise DemonstrationsError(
-            f"`lengths` in {where} should be 1-D (one entry per episode), "
-            f"but has shape {lengths.shape}"
-        )
-    if lengths.size == 0:
-        raise DemonstrationsError(f"{where} contains no episodes: `lengths` is empty")
-    if lengths.dtype.kind not in "iu":
-        if (
-            lengths.dtype.kind == "f"
-            and np.all(np.isfinite(lengths))
-            and np.all(lengths == np.round(lengths))
-        ):
-            pass  # whole numbers stored as float: accept, cast below
-        else:
-            raise DemonstrationsError(
-                f"`lengths` in {where} should be integers, but has dtype {lengths.dtype}"
-            )
-    lengths = lengths.astype(np.int64)
-    if (lengths < 1).any():
-        i = int(np.flatnonzero(lengths < 1)[0])
-        raise DemonstrationsError(
-            f"`lengths` in {where}: episode {i} has {int(lengths[i])} steps; "
-            f"every episode needs at least 1 step"
-        )
-    out["lengths"] = lengths
-    n_eps, n_steps = len(lengths), int(lengths.sum())
-    counts = f"{n_eps} episode{'s' if n_eps != 1 else ''}, {n_steps} steps"
-
-    obs = _as_array("obs", f["obs"], where)
-    if not _is_numeric(obs):
-        raise DemonstrationsError(
-            f"`obs` in {where} should be a numeric array, but has dtype {obs.dtype}"
-        )
-    if obs.ndim != 2:
-        raise DemonstrationsError(
-            f"`obs` in {where} should be 2-D (rows, obs_dim), but has shape {obs.shape}; "
-            f"flatten each observation with gymnasium.spaces.flatten and record the space "
-            f"in `obs_space`"
-        )
-    if obs.shape[0] != n_steps + n_eps:
-        raise DemonstrationsError(
-            f"`obs` in {where} has {obs.shape[0]} rows, but `lengths` ({counts}) needs "
-            f"{n_steps + n_eps}: T_i + 1 observations per episode, the first included"
-        )
-    if obs.shape[1] == 0:
-        raise DemonstrationsError(f"`obs` in {where} has 0 columns")
-    _check_finite("obs", obs, where)
-
-    acts = _as_array("acts", f["acts"], where)
-    if acts.ndim == 0 or acts.shape[0] != n_steps:
-        found = "a scalar" if acts.ndim == 0 else f"{acts.shape[0]} rows"
-        raise DemonstrationsError(
-            f"`acts` in {where} has {found}, but `lengths` ({counts}) needs {n_steps}: "
-            f"one action per step"
-        )
-    if acts.dtype.kind in "iub":
-        acts = acts.astype(np.int64, copy=False)
-    elif acts.dtype.kind != "f":
-        raise DemonstrationsError(
-            f"`acts` in {where} should be float (Box actions) or integer (Discrete "
-            f"actions), but has dtype {acts.dtype}"
-        )
-    _check_finite("acts", acts, where)
-    out["acts"] = acts
-
-    ends = np.cumsum(lengths) - 1  # index of each episode's last step
-    for key in _ARRAYS_OPTIONAL:
-        if f.get(key) is None:
-            continue
-        arr = _as_array(key, f[key], where)
-        if arr.shape != (n_steps,):
-            raise DemonstrationsError(
-                f"`{key}` in {where} has shape {arr.shape}, but `lengths` ({counts}) "
-                f"needs ({n_steps},): one value per step"
-            )
-        if key == "rews":
-            if not _is_numeric(arr):
-                raise DemonstrationsError(
-                    f"`rews` in {where} should be float, but has dtype {arr.dtype}"
-                )
-            _check_finite("rews", arr, where)
-            arr = arr.astype(np.float64, copy=False) if arr.dtype.kind != "f" else arr
-        else:
-            if arr.dtype != bool:
-                if _is_numeric(arr) and np.isin(arr, (0, 1)).all():
-                    arr = arr.astype(bool)
-                else:
-                    raise DemonstrationsError(
-                        f"`{key}` in {where} should be bool, but has dtype {arr.dtype}"
-                    )
-            mid = arr.copy()
-            mid[ends] = False
-            if mid.any():
-                step = int(np.flatnonzero(mid)[0])
-                ep = int(np.searchsorted(ends, step))
-                start = int(ends[ep] - lengths[ep] + 1)
-                raise DemonstrationsError(
-                    f"`{key}` in {where} is True at step {step - start} of episode {ep}, "
-                    f"which has {int(lengths[ep])} steps; only an episode's last step may "
-                    f"end it"
-                )
-        out[key] = arr
-
-    env_id = f["env_id"]
-    if not isinstance(env_id, str) or not env_id:
-        raise DemonstrationsError(
-            f"`env_id` in {where} should be a non-empty string (a Gymnasium id), but is {env_id!r}"
-        )
-    for key in _JSON_KEYS:
-        value = f.get(key)
-        if value is None:
-            continue
-        if not isinstance(value, dict):
-            raise DemonstrationsError(
-                f"`{key}` in {where} should be a dict, but is a {type(value).__name__}"
-            )
-        try:
-            json.dumps(value)
-        except (TypeError, ValueError) as e:
-            raise DemonstrationsError(
-                f"`{key}` in {where} should be JSON-serialisable ({e})"
-            ) from None
-    if f.get("obs_space") is not None:
-        try:
-            d = _space_json_flatdim(f["obs_space"])
-        except (KeyError, TypeError, ValueError) as e:
-            raise DemonstrationsError(
-                f"`obs_space` in {where} is not a space description "
-                f"(gym_drex._format.space_to_json): {e}"
-            ) from None
-        if d != obs.shape[1]:
-            raise DemonstrationsError(
-                f"`obs` in {where} has {obs.shape[1]} columns, but its `obs_space` "
-                f"({f['obs_space']['type']}) flattens to {d}"
-            )
-    if f.get("act_space") is not None:
-        _check_acts_space(acts, f["act_space"], where, "its `act_space`")
-    return out
-
-
-def _check_acts_space(acts: np.ndarray, desc: Mapping[str, Any], where: str, what: str) -> None:
-    kind = desc.get("type")
-    if kind == "Box":
-        shape = tuple(desc["shape"])
-        if acts.shape[1:] != shape:
-            raise DemonstrationsError(
-                f"`acts` in {where} has per-step shape {acts.shape[1:]}, but {what} "
-                f"is a Box of shape {shape}"
-            )
-    elif kind == "Discrete":
-        if acts.ndim != 1 or acts.dtype.kind not in "iu":
-            raise DemonstrationsError(
-                f"`acts` in {where} has shape {acts.shape} and dtype {acts.dtype}, but "
-                f"{what} is Discrete({desc['n']}): expected a 1-D integer array"
-            )
-        start = int(desc.get("start", 0))
-        lo, hi = int(acts.min()), int(acts.max())
-        if lo < start or hi >= start + int(desc["n"]):
-            raise DemonstrationsError(
-                f"`acts` in {where} holds values in [{lo}, {hi}], but {what} is "
-                f"Discrete({desc['n']}) with values in [{start}, {start + int(desc['n']) - 1}]"
-            )
-    elif kind == "MultiDiscrete":
-        shape = (len(desc["nvec"]),)
-        if acts.shape[1:] != shape:
-            raise DemonstrationsError(
-                f"`acts` in {where} has per-step shape {acts.shape[1:]}, but {what} "
-                f"is MultiDiscrete of shape {shape}"
-            )
 
 
 def flatten_batch(space: spaces.Space, x: Any) -> np.ndarray:
@@ -394,91 +118,6 @@ def flatten_batch(space: spaces.Space, x: Any) -> np.ndarray:
     # MultiDiscrete and the rest: one step at a time, exactly as gymnasium does it.
     arr = np.asarray(x)
     return np.stack([spaces.flatten(space, xi) for xi in arr])
-
-
-def _read_npz(path: Path) -> dict[str, Any]:
-    """Read every key of a demos file; never unpickle."""
-    where = path.name
-    if not path.exists():
-        raise FileNotFoundError(f"demos file {str(path)!r} does not exist")
-    if path.is_dir():
-        raise DemonstrationsError(f"demos file {str(path)!r} is a folder, not an .npz file")
-    if not zipfile.is_zipfile(path):
-        raise DemonstrationsError(
-            f"{where} is not an .npz archive (np.savez / Demonstrations.save writes one)"
-        )
-    raw: dict[str, Any] = {}
-    try:
-        npz = np.load(path, allow_pickle=False)
-    except (ValueError, OSError) as e:
-        raise DemonstrationsError(f"{where} could not be read as an .npz archive: {e}") from None
-    with npz:
-        keys = list(npz.files)
-        for key in keys:
-            try:
-                raw[key] = npz[key]
-            except ValueError as e:
-                if "allow_pickle" in str(e) or "Object arrays" in str(e):
-                    raise DemonstrationsError(
-                        f"`{key}` in {where} is an object array (pickled data); gym-drex "
-                        f"never unpickles. Store plain numeric arrays, and strings as 0-d "
-                        f"str arrays"
-                    ) from None
-                raise DemonstrationsError(f"`{key}` in {where} could not be read: {e}") from None
-    return raw
-
-
-def _parse_raw(raw: dict[str, Any], where: str) -> dict[str, Any]:
-    """Check key names, schema_version and the 0-d string keys of a loaded file."""
-    unknown = [k for k in raw if k not in _KNOWN]
-    missing = [k for k in _REQUIRED if k not in raw]
-    if unknown or missing:
-        parts = []
-        for k in unknown:
-            s = _suggest(k, _KNOWN)
-            hint = f"; did you mean `{s}`?" if s else ""
-            parts.append(f"unknown key `{k}`{hint}")
-        for k in missing:
-            if not any(_suggest(u, _KNOWN) == k for u in unknown):
-                parts.append(f"missing required key `{k}`")
-        raise DemonstrationsError(
-            f"{where}: " + "; ".join(parts) + f". Expected keys: required "
-            f"{', '.join(_REQUIRED)}; optional {', '.join(_ARRAYS_OPTIONAL + _JSON_KEYS)}. "
-            f"Found: {', '.join(sorted(raw))}"
-        )
-
-    version = raw["schema_version"]
-    if version.ndim != 0 or version.dtype.kind not in "iu":
-        raise DemonstrationsError(
-            f"`schema_version` in {where} should be a 0-d integer ({SCHEMA_VERSION}), but "
-            f"has dtype {version.dtype} and shape {version.shape}"
-        )
-    if int(version) != SCHEMA_VERSION:
-        newer = " (written by a newer gym-drex; upgrade it)" if int(version) > 1 else ""
-        raise DemonstrationsError(
-            f"`schema_version` in {where} is {int(version)}, but this gym-drex reads "
-            f"version {SCHEMA_VERSION}{newer}"
-        )
-
-    def text(key: str) -> str:
-        a = raw[key]
-        if a.ndim != 0 or a.dtype.kind not in "US":
-            raise DemonstrationsError(
-                f"`{key}` in {where} should be a 0-d string array, but has dtype "
-                f"{a.dtype} and shape {a.shape}"
-            )
-        return a.item().decode() if a.dtype.kind == "S" else str(a.item())
-
-    fields: dict[str, Any] = {k: raw[k] for k in ("obs", "acts", "lengths")}
-    fields.update({k: raw[k] for k in _ARRAYS_OPTIONAL if k in raw})
-    fields["env_id"] = text("env_id")
-    for key in _JSON_KEYS:
-        if key in raw:
-            try:
-                fields[key] = json.loads(text(key))
-            except json.JSONDecodeError as e:
-                raise DemonstrationsError(f"`{key}` in {where} is not valid JSON: {e}") from None
-    return fields
 
 
 @dataclass(frozen=True, eq=False, repr=False)
@@ -538,7 +177,7 @@ class Demonstrations:
     meta: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        fields = _validate_fields(self._fields(), "<memory>")
+        fields = validate_fields(self._fields(), "<memory>")
         for key, value in fields.items():
             object.__setattr__(self, key, value)
         # first action row of each episode (its first observation row is that + i)
@@ -714,7 +353,7 @@ class Demonstrations:
         Raises:
             DemonstrationsError: on the first inconsistency found.
         """
-        _validate_fields(self._fields(), source)
+        validate_fields(self._fields(), source)
         self._check_against(env, min_length, source)
 
     def _check_against(self, env: Any, min_length: int | None, source: str) -> None:
@@ -736,46 +375,11 @@ class Demonstrations:
 
             made = gym.make(env, **self.env_kwargs)
             try:
-                self._check_env(made, source)
+                check_env(self, made, source)
             finally:
                 made.close()
         else:
-            self._check_env(env, source)
-
-    def _check_env(self, env: Any, source: str) -> None:
-        name = env.spec.id if getattr(env, "spec", None) is not None else type(env).__name__
-        if getattr(env, "spec", None) is not None and env.spec.id != self.env_id.split(":")[-1]:
-            warnings.warn(
-                f"`env_id` in {source} is {self.env_id!r}, but the env checked against is {name!r}",
-                stacklevel=4,
-            )
-        obs_space, act_space = env.observation_space, env.action_space
-        d = spaces.flatdim(obs_space)
-        if d != self.obs_dim:
-            raise DemonstrationsError(
-                f"`obs` in {source} has {self.obs_dim} columns, but {name} observations "
-                f"have {d}" + (" once flattened" if not _is_flat_box(obs_space) else "")
-            )
-        if self.obs_space is not None:
-            theirs = space_to_json(obs_space)
-            if not spaces_compatible(self.obs_space, theirs):
-                raise DemonstrationsError(
-                    f"`obs_space` in {source} is {self.obs_space}, but {name}'s observation "
-                    f"space is {theirs}"
-                )
-        _check_acts_space(self.acts, space_to_json(act_space), source, f"{name}'s action space")
-        if isinstance(act_space, spaces.Box) and self.acts.size:
-            outside = (self.acts < act_space.low - 1e-6) | (self.acts > act_space.high + 1e-6)
-            if outside.any():
-                row = int(np.flatnonzero(outside.reshape(len(self.acts), -1).any(axis=1))[0])
-                warnings.warn(
-                    f"`acts` in {source}: {outside.mean():.1%} of the action values lie "
-                    f"outside {name}'s action bounds (first at row {row}: "
-                    f"{self.acts[row].tolist()} against low {act_space.low.tolist()}, high "
-                    f"{act_space.high.tolist()}). The env clips such actions, and behaviour "
-                    f"cloning, which squashes into the bounds, cannot reproduce them",
-                    stacklevel=4,
-                )
+            check_env(self, env, source)
 
     # -- files ---------------------------------------------------------------------
     @classmethod
@@ -804,7 +408,7 @@ class Demonstrations:
         """
         path = Path(path)
         where = path.name
-        fields = _validate_fields(_parse_raw(_read_npz(path), where), where)
+        fields = validate_fields(parse_raw(read_npz(path), where), where)
         demos = cls(**fields)
         demos._check_against(env, min_length, where)  # fields were checked just above
         return demos
@@ -830,10 +434,10 @@ class Demonstrations:
             "env_id": np.array(self.env_id),
             "schema_version": np.array(SCHEMA_VERSION, dtype=np.int64),
         }
-        for key in _ARRAYS_OPTIONAL:
+        for key in ARRAYS_OPTIONAL:
             if getattr(self, key) is not None:
                 arrays[key] = getattr(self, key)
-        for key in _JSON_KEYS:
+        for key in JSON_KEYS:
             if getattr(self, key) is not None:
                 arrays[key] = np.array(json.dumps(getattr(self, key), sort_keys=True))
         with atomic_write(path, "wb") as f:
@@ -890,50 +494,14 @@ class Demonstrations:
         if isinstance(kw.get("act_space"), spaces.Space):
             kw["act_space"] = space_to_json(kw["act_space"])
         obs, acts, lengths = [], [], []
-        opt: dict[str, list[np.ndarray]] = {k: [] for k in _ARRAYS_OPTIONAL}
+        opt: dict[str, list[np.ndarray]] = {k: [] for k in ARRAYS_OPTIONAL}
         for i, ep in enumerate(episodes):
             where = f"episode {i}"
-            missing = [k for k in ("obs", "acts") if k not in ep]
-            unknown = [k for k in ep if k not in ("obs", "acts", *_ARRAYS_OPTIONAL)]
-            if missing or unknown:
-                hints = [
-                    f"`{k}`"
-                    + (
-                        f" (did you mean `{s}`?)"
-                        if (s := _suggest(k, ("obs", "acts", *_ARRAYS_OPTIONAL)))
-                        else ""
-                    )
-                    for k in unknown
-                ]
-                raise DemonstrationsError(
-                    f"{where}: missing {missing or 'nothing'}, unknown keys "
-                    f"{', '.join(hints) or 'none'}"
-                )
-            if isinstance(space, spaces.Space) and not _is_flat_box(space):
-                o = flatten_batch(space, ep["obs"])
-            elif isinstance(ep["obs"], Mapping) or (
-                isinstance(ep["obs"], list | tuple)
-                and ep["obs"]
-                and isinstance(ep["obs"][0], Mapping)
-            ):
-                raise DemonstrationsError(
-                    f"`obs` of {where} holds Dict observations; pass `obs_space` as the "
-                    f"gymnasium Dict space so they can be flattened"
-                )
-            else:
-                o = _as_array("obs", ep["obs"], where)
-            a = _as_array("acts", ep["acts"], where)
-            if o.ndim == 1:  # a scalar observation per step
-                o = o[:, None]
-            if len(o) != len(a) + 1:
-                raise DemonstrationsError(
-                    f"`obs` of {where} has {len(o)} rows, but its {len(a)} actions need "
-                    f"{len(a) + 1}: the first observation included"
-                )
+            o, a = _episode_arrays(ep, where, space)
             obs.append(o)
             acts.append(a)
             lengths.append(len(a))
-            for k in _ARRAYS_OPTIONAL:
+            for k in ARRAYS_OPTIONAL:
                 present = ep.get(k) is not None
                 if present != (episodes[0].get(k) is not None):
                     raise DemonstrationsError(
@@ -952,12 +520,46 @@ class Demonstrations:
         )
 
 
+def _episode_arrays(ep: Mapping[str, Any], where: str, space: Any) -> tuple[np.ndarray, ...]:
+    """The flat observations and the actions of one episode dict of
+    :meth:`Demonstrations.from_episodes`, checked against each other."""
+    missing = [k for k in ("obs", "acts") if k not in ep]
+    unknown = [k for k in ep if k not in ("obs", "acts", *ARRAYS_OPTIONAL)]
+    if missing or unknown:
+        known = ("obs", "acts", *ARRAYS_OPTIONAL)
+        hints = [f"`{k}`" + (f" (did you mean `{s}`?)" if (s := suggest(k, known)) else "")
+                 for k in unknown]  # fmt: skip
+        raise DemonstrationsError(
+            f"{where}: missing {missing or 'nothing'}, unknown keys "
+            f"{', '.join(hints) or 'none'}"
+        )
+    if isinstance(space, spaces.Space) and not is_flat_box(space):
+        o = flatten_batch(space, ep["obs"])
+    elif isinstance(ep["obs"], Mapping) or (
+        isinstance(ep["obs"], list | tuple)
+        and ep["obs"]
+        and isinstance(ep["obs"][0], Mapping)
+    ):
+        raise DemonstrationsError(
+            f"`obs` of {where} holds Dict observations; pass `obs_space` as the "
+            f"gymnasium Dict space so they can be flattened"
+        )
+    else:
+        o = as_array("obs", ep["obs"], where)
+    a = as_array("acts", ep["acts"], where)
+    if o.ndim == 1:  # a scalar observation per step
+        o = o[:, None]
+    if len(o) != len(a) + 1:
+        raise DemonstrationsError(
+            f"`obs` of {where} has {len(o)} rows, but its {len(a)} actions need "
+            f"{len(a) + 1}: the first observation included"
+        )
+    return o, a
+
+
 def _default_permissions(path: str | os.PathLike) -> None:
     """Give a file written through a temporary file the usual ``0o666 & ~umask`` mode."""
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(path, 0o666 & ~umask)
 
-
-def _is_flat_box(space: spaces.Space) -> bool:
-    return isinstance(space, spaces.Box) and len(space.shape) == 1

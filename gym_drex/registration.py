@@ -11,6 +11,15 @@ time limit stays the base env's: the DREX spec carries the base spec's
 ``max_episode_steps`` and the base env is built without its own
 :class:`~gymnasium.wrappers.TimeLimit`, so there is exactly one and
 ``gym.make(id, max_episode_steps=N)`` can lengthen or shorten episodes.
+
+A base env whose ``"module:EnvId"`` names a module that is not installed (a
+gymnasium-robotics env without the ``robotics`` extra) stays registered, so that
+``gym.make`` of its id can say which extra to install (:mod:`gym_drex._base_env`).
+
+The ids follow the store: :func:`gym_drex.store.install` and
+:func:`gym_drex.store.remove` tell this module (through the store's change listeners,
+so the store never imports registration) to register the new model or drop the
+removed one.
 """
 
 from __future__ import annotations
@@ -21,29 +30,13 @@ from typing import Any
 
 import gymnasium as gym
 
+from gym_drex import store
+from gym_drex._base_env import base_max_episode_steps, require_env_module
+
 __all__ = ["register_models", "make_env", "make_registered_env", "make_registered_vector_env"]
 
 _ENTRY_POINT = "gym_drex.registration:make_registered_env"
 _VECTOR_ENTRY_POINT = "gym_drex.registration:make_registered_vector_env"
-
-
-def _base_max_episode_steps(env_id: str, *, load: bool = False) -> int | None:
-    """The base env's registered time limit (``module:EnvId`` ids too).
-
-    With ``load`` false, no module is imported: a ``module:EnvId`` whose module is not
-    imported yet gives None. With ``load``, the module is imported first; one that
-    cannot be imported gives None too (``gym.make`` then says why).
-    """
-    module, _, name = env_id.rpartition(":")
-    if module and load:
-        import importlib
-
-        try:
-            importlib.import_module(module)
-        except ImportError:
-            return None
-    spec = gym.registry.get(name)
-    return None if spec is None else spec.max_episode_steps
 
 
 def _entry_max_episode_steps(entry: Any) -> int | None:
@@ -54,11 +47,11 @@ def _entry_max_episode_steps(entry: Any) -> int | None:
     ``module:EnvId`` base needs no import at ``import gym_drex``), else, for an older
     card, looked up after importing the base env's module.
     """
-    limit = _base_max_episode_steps(entry.env_id)
+    limit = base_max_episode_steps(entry.env_id)
     if limit is None and entry.env_id.split(":")[-1] not in gym.registry:
         limit = entry.card.get("max_episode_steps")
         if limit is None and ":" in entry.env_id:
-            limit = _base_max_episode_steps(entry.env_id, load=True)
+            limit = base_max_episode_steps(entry.env_id, load=True)
     return limit
 
 
@@ -98,6 +91,8 @@ def make_env(
     from gym_drex.wrappers import LearnedRewardWrapper, _as_model
 
     reward_model = _as_model(reward_model, "reward_model")  # before any env is made
+    if isinstance(base_env_id, str):
+        require_env_module(base_env_id, "`base_env_id`")
     env = gym.make(base_env_id, **env_kwargs)
     try:
         return LearnedRewardWrapper(env, reward_model)
@@ -121,7 +116,7 @@ def make_registered_env(*, base_env_id: str, reward_model: Any, **env_kwargs: An
         >>> type(env).__name__
         'LearnedRewardWrapper'
     """
-    if _base_max_episode_steps(base_env_id, load=True) is not None:
+    if base_max_episode_steps(base_env_id, load=True) is not None:
         env_kwargs.setdefault("max_episode_steps", -1)  # the outer make adds the limit
     env_kwargs.setdefault("disable_env_checker", True)  # the outer make checks the result
     env = make_env(base_env_id, reward_model, **env_kwargs)
@@ -184,6 +179,7 @@ def make_registered_vector_env(
             f"`base_vector_kwargs` should be a dict. Received {type(base_vector_kwargs).__name__}"
         )
     reward_model = _as_model(reward_model, "reward_model")  # before any env is made
+    require_env_module(base_env_id, "`base_env_id`")
     envs = gym.make_vec(
         base_env_id,
         num_envs=num_envs,
@@ -206,7 +202,7 @@ def register_models(dirs: list[str | os.PathLike] | None = None) -> list[str]:
     """Register a ``DREX-*`` id for every model in the store; return the ids.
 
     Bundled models come first, then user models, so a user model installed with
-    ``--force`` under a bundled id wins. Calling this again (after an install, say)
+    ``force=True`` under a bundled id wins. Calling this again (after an install, say)
     re-registers quietly; an id that something other than gym-drex registered is left
     alone with a warning.
 
@@ -220,8 +216,6 @@ def register_models(dirs: list[str | os.PathLike] | None = None) -> list[str]:
         True
     """
     import warnings
-
-    from gym_drex import store
 
     if isinstance(dirs, (str, os.PathLike)):
         raise TypeError(
@@ -271,3 +265,19 @@ def register_models(dirs: list[str | os.PathLike] | None = None) -> list[str]:
             continue
         ids.append(entry.id)
     return ids
+
+
+def _follow_store(removed: Path | None = None) -> None:
+    """Keep the ids in step with the store after an install or a remove.
+
+    Drops the id of a removed model folder (a bundled model of the same id then comes
+    back) and registers what the store holds now.
+    """
+    if removed is not None:
+        for model_id, spec in list(gym.registry.items()):
+            if _is_ours(spec) and spec.kwargs.get("reward_model") == str(removed):
+                del gym.registry[model_id]
+    register_models()
+
+
+store._change_listeners.append(_follow_store)

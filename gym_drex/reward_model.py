@@ -5,8 +5,8 @@ ONNX graph and its ``metadata_props`` follow :mod:`gym_drex._format`. Nothing he
 imports torch.
 
 Backends: onnxruntime loads and checks every model. Where the graph is an affine map
-with tanh outputs (the improved preset's linear net: the bundled models but
-PointMaze's MLP), the rewards are computed by :mod:`gym_drex._affine` instead, a
+with tanh outputs (the improved preset's linear net, which every bundled model
+has), the rewards are computed by :mod:`gym_drex._affine` instead, a
 folded numpy form of the same graph that skips onnxruntime's fixed cost per call (the
 wrapper's overhead on a HalfCheetah step falls from about 20% to about 4%). It is
 used only after it agrees with onnxruntime on a probe batch at load time; it computes
@@ -23,10 +23,8 @@ would hide a broken model from the RL run it ruins, so there is no fallback valu
 
 from __future__ import annotations
 
-import json
 import math
 import os
-import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -37,14 +35,11 @@ from gymnasium import spaces
 
 from gym_drex._affine import AffineTanh, compile_affine
 from gym_drex._format import (
-    CARD_FILENAME,
-    FORMAT_VERSION,
-    META_KEYS,
-    MODEL_FILENAME,
     flat_dim,
     space_to_json,
     spaces_compatible,
 )
+from gym_drex._model_file import describe, locate
 
 __all__ = ["RewardModel", "session_options", "BACKENDS", "BACKEND_ENV"]
 
@@ -77,14 +72,6 @@ def session_options() -> ort.SessionOptions:
     so.add_session_config_entry("session.inter_op.allow_spinning", "0")
     so.log_severity_level = 3
     return so
-
-
-def _shape_str(shape: Any) -> str:
-    return "[" + ", ".join(str(d) for d in shape) + "]"
-
-
-def _static_dim(dim: Any) -> int | None:
-    return dim if isinstance(dim, int) and dim > 0 else None
 
 
 class RewardModel:
@@ -210,29 +197,7 @@ class RewardModel:
                 ``backend``, or ``"numpy"`` for a graph it cannot compute.
         """
         backend = _backend_choice(backend)
-        if not isinstance(path, (str, os.PathLike)):
-            raise TypeError(
-                f"`path` should be a .onnx file or a model folder (str or path). "
-                f"Received {type(path).__name__}"
-            )
-        path = Path(path).expanduser()
-        if not path.exists():
-            raise FileNotFoundError(
-                f"`path` should be a .onnx file or a model folder. {str(path)!r} does not exist"
-            )
-        card = None
-        if path.is_dir():
-            onnx_path = path / MODEL_FILENAME
-            if not onnx_path.is_file():
-                found = sorted(p.name for p in path.iterdir())
-                more = f" and {len(found) - 10} more" if len(found) > 10 else ""
-                raise FileNotFoundError(
-                    f"Model folder {str(path)!r} should hold {MODEL_FILENAME}. "
-                    f"Found {found[:10]}{more}"
-                )
-            card = _read_card(path / CARD_FILENAME, onnx_path)
-        else:
-            onnx_path = path
+        path, onnx_path, card = locate(path)
         try:
             session = ort.InferenceSession(
                 str(onnx_path), session_options(), providers=["CPUExecutionProvider"]
@@ -245,7 +210,7 @@ class RewardModel:
             ) from e
         raw = session.get_modelmeta().custom_metadata_map
         metadata = {k: v for k, v in raw.items() if k.startswith(_PREFIX)}
-        kwargs = _describe(session, metadata, onnx_path)
+        kwargs = describe(session, metadata, onnx_path)
         if card is not None:  # the card is what registration used; it wins
             kwargs["model_id"] = card.get("id", kwargs["model_id"])
             kwargs["env_id"] = card.get("env_id", kwargs["env_id"])
@@ -278,7 +243,7 @@ class RewardModel:
                 feed[self._act_name] = act
             want = np.asarray(self._infer(feed), np.float64).reshape(-1)
             with np.errstate(all="ignore"):  # a broken model's inf/NaN: _probe names it
-                same = self._agrees(fast, obs, act, want)
+                same = fast.agrees(obs, act, want)
             if same:
                 self._fast, self.backend = fast, "numpy"
                 return
@@ -288,25 +253,6 @@ class RewardModel:
                 f"`backend` 'numpy' cannot compute {str(self.path)!r}: {why}; use 'auto' "
                 f"or 'onnxruntime'"
             )
-
-    @staticmethod
-    def _agrees(fast: AffineTanh, obs: np.ndarray, act: np.ndarray | None,
-                want: np.ndarray) -> bool:  # fmt: skip
-        """Whether ``fast`` gives onnxruntime's rewards ``want`` on ``obs`` (and ``act``),
-        through both its batch and its one-row call. onnxruntime sums in float32, so the
-        tolerance scales with the size of the terms summed."""
-        got = fast.batch(obs, act).astype(np.float64)
-        if want.shape != got.shape:
-            return False
-        tol = 1e-5 * (1.0 + np.abs(want) + fast.magnitude(obs, act))
-        nan = np.isnan(got) & np.isnan(want)
-        if not np.all((np.abs(got - want) <= tol) | nan):
-            return False
-        for i in range(4):
-            v = fast.one(obs[i].astype(np.float64), None if act is None else act[i])
-            if v is None or not (abs(v - want[i]) <= tol[i] or (math.isnan(v) and nan[i])):
-                return False
-        return True
 
     def _probe(self) -> None:
         act = self._act1 if self.uses_action else None
@@ -629,188 +575,3 @@ def _env_name(env: Any) -> str:
     if spec is not None and getattr(spec, "id", None):
         return f"env {spec.id!r}"
     return f"env {type(getattr(env, 'unwrapped', env)).__name__}"
-
-
-def _read_card(card_path: Path, onnx_path: Path) -> dict[str, Any] | None:
-    if not card_path.is_file():
-        return None
-    try:
-        card = json.loads(card_path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ValueError(f"{str(card_path)!r} should be a JSON object. Cannot read it: {e}") from e
-    if not isinstance(card, dict):
-        raise ValueError(
-            f"{str(card_path)!r} should be a JSON object. Received {type(card).__name__}"
-        )
-    want = card.get("sha256")
-    if want:
-        from gym_drex.store import sha256_file
-
-        have = sha256_file(onnx_path)
-        if have != want:
-            raise ValueError(
-                f"`sha256` in {str(card_path)!r} should match {onnx_path.name}. "
-                f"Card says {want}, file has {have}"
-            )
-    return card
-
-
-def _describe(
-    session: ort.InferenceSession, metadata: dict[str, str], onnx_path: Path
-) -> dict[str, Any]:
-    """Work out input/output names and sizes from the graph and the metadata."""
-    inputs = session.get_inputs()
-    outputs = session.get_outputs()
-    found = (
-        f"inputs {[(i.name, i.shape) for i in inputs]}, "
-        f"outputs {[(o.name, o.shape) for o in outputs]}"
-    )
-    name = repr(str(onnx_path))
-
-    def json_meta(key: str) -> Any:
-        value = metadata.get(META_KEYS[key])
-        if value is None:
-            return None
-        try:
-            return json.loads(value)
-        except json.JSONDecodeError as e:
-            raise ValueError(
-                f"`{META_KEYS[key]}` in {name} should be JSON. Received {value!r}"
-            ) from e
-
-    def int_meta(key: str) -> int | None:
-        value = metadata.get(META_KEYS[key])
-        if value is None:
-            return None
-        try:
-            return int(value)
-        except ValueError:
-            raise ValueError(
-                f"`{META_KEYS[key]}` in {name} should be an integer. Received {value!r}"
-            ) from None
-
-    if not metadata:
-        return _describe_bare(inputs, outputs, name, found)
-
-    version = metadata.get(META_KEYS["format_version"])
-    if version is None:
-        raise ValueError(
-            f"{name} has gym-drex metadata but no `{META_KEYS['format_version']}`; "
-            f"found keys {sorted(metadata)}"
-        )
-    if version != str(FORMAT_VERSION):
-        newer = version.isdigit() and int(version) > FORMAT_VERSION
-        advice = "; a newer gym-drex wrote it, upgrade gym-drex" if newer else ""
-        raise ValueError(
-            f"`{META_KEYS['format_version']}` in {name} should be {FORMAT_VERSION}, the "
-            f"format this gym-drex reads. Received {version!r}{advice}"
-        )
-    by_name = {i.name: i for i in inputs}
-    if "obs" not in by_name:
-        raise ValueError(f"{name} should have a graph input named 'obs'. Found {found}")
-    obs_dim = int_meta("obs_dim")
-    graph_obs = _static_dim(by_name["obs"].shape[-1]) if len(by_name["obs"].shape) == 2 else None
-    if len(by_name["obs"].shape) != 2:
-        raise ValueError(
-            f"Input 'obs' of {name} should have shape [batch, obs_dim]. "
-            f"Received {_shape_str(by_name['obs'].shape)}"
-        )
-    if obs_dim is None:
-        obs_dim = graph_obs
-    if obs_dim is None:
-        raise ValueError(f"{name} gives no `{META_KEYS['obs_dim']}` and its 'obs' input is dynamic")
-    if graph_obs is not None and graph_obs != obs_dim:
-        raise ValueError(
-            f"`{META_KEYS['obs_dim']}` in {name} says {obs_dim}, but its 'obs' input has "
-            f"shape {_shape_str(by_name['obs'].shape)}"
-        )
-    default_uses = "true" if "act" in by_name else "false"
-    uses_action_raw = metadata.get(META_KEYS["uses_action"], default_uses)
-    if uses_action_raw not in ("true", "false"):
-        raise ValueError(
-            f"`{META_KEYS['uses_action']}` in {name} should be 'true' or 'false'. "
-            f"Received {uses_action_raw!r}"
-        )
-    uses_action = uses_action_raw == "true"
-    act_dim = 0
-    if uses_action:
-        if "act" not in by_name:
-            raise ValueError(
-                f"{name} says it uses actions, so it should have a graph input named 'act'. "
-                f"Found {found}"
-            )
-        act_shape = by_name["act"].shape
-        graph_act = _static_dim(act_shape[-1]) if len(act_shape) == 2 else None
-        act_dim = int_meta("act_dim")
-        act_dim = graph_act if act_dim is None else act_dim
-        if act_dim is None or act_dim <= 0:
-            raise ValueError(
-                f"{name} uses actions, so `{META_KEYS['act_dim']}` should be a positive "
-                f"integer. Received {metadata.get(META_KEYS['act_dim'])!r}"
-            )
-        if len(act_shape) != 2 or (graph_act is not None and graph_act != act_dim):
-            raise ValueError(
-                f"`{META_KEYS['act_dim']}` in {name} says {act_dim}, but its 'act' input has "
-                f"shape {_shape_str(act_shape)}"
-            )
-    out_names = [o.name for o in outputs]
-    out_name = "reward" if "reward" in out_names else out_names[0]
-    if len(outputs) != 1 and "reward" not in out_names:
-        raise ValueError(f"{name} should have an output named 'reward'. Found {found}")
-    env_kwargs = json_meta("env_kwargs") or {}
-    if not isinstance(env_kwargs, dict):
-        raise ValueError(
-            f"`{META_KEYS['env_kwargs']}` in {name} should be a JSON object. "
-            f"Received {env_kwargs!r}"
-        )
-    return {
-        "obs_name": "obs",
-        "act_name": "act" if uses_action else None,
-        "out_name": out_name,
-        "obs_dim": obs_dim,
-        "act_dim": act_dim,
-        "obs_space": json_meta("obs_space"),
-        "act_space": json_meta("act_space") if uses_action else None,
-        "model_id": metadata.get(META_KEYS["id"]),
-        "env_id": metadata.get(META_KEYS["env_id"]),
-        "env_kwargs": env_kwargs,
-    }
-
-
-def _describe_bare(inputs: list, outputs: list, name: str, found: str) -> dict[str, Any]:
-    """An ONNX file without gym-drex metadata: accept it if its shapes fit."""
-    expected = (
-        "one or two float inputs of shape [batch, dim] (obs[, act]) and one output of "
-        "shape [batch] or [batch, 1]"
-    )
-    dims = [
-        _static_dim(i.shape[1]) if len(i.shape) == 2 and i.type == "tensor(float)" else None
-        for i in inputs
-    ]
-    out_ok = len(outputs) == 1 and (
-        len(outputs[0].shape) == 1 or (len(outputs[0].shape) == 2 and outputs[0].shape[1] == 1)
-    )
-    if not (1 <= len(inputs) <= 2) or None in dims or not out_ok:
-        raise ValueError(
-            f"{name} has no gym-drex metadata, and its graph does not look like a reward "
-            f"model: expected {expected}. Found {found}"
-        )
-    warnings.warn(
-        f"{name} has no gym-drex metadata; loading it anyway from its input/output shapes "
-        f"(obs_dim {dims[0]}{f', act_dim {dims[1]}' if len(dims) == 2 else ''}). Its "
-        f"observation space cannot be checked beyond its size",
-        UserWarning,
-        stacklevel=4,
-    )
-    return {
-        "obs_name": inputs[0].name,
-        "act_name": inputs[1].name if len(inputs) == 2 else None,
-        "out_name": outputs[0].name,
-        "obs_dim": dims[0],
-        "act_dim": dims[1] if len(inputs) == 2 else 0,
-        "obs_space": None,
-        "act_space": None,
-        "model_id": None,
-        "env_id": None,
-        "env_kwargs": {},
-    }

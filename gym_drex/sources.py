@@ -148,29 +148,7 @@ def record(
         obs_space, act_space = env.observation_space, env.action_space
         act_space.seed(seed)
         flat = isinstance(obs_space, spaces.Box) and len(obs_space.shape) == 1
-        episodes = []
-        for i in range(n_episodes):
-            obs, _ = env.reset(seed=seed + i)
-            o, a, r, te, tr = [obs], [], [], [], []
-            done = False
-            while not done:
-                action = _to_env_action(act_space, act_fn(obs))
-                obs, rew, terminated, truncated, _ = env.step(action)
-                o.append(obs)
-                a.append(action)
-                r.append(float(rew))
-                te.append(bool(terminated))
-                tr.append(bool(truncated))
-                done = terminated or truncated
-            episodes.append(
-                {
-                    "obs": np.stack(o) if flat else flatten_batch(obs_space, o),
-                    "acts": np.stack([np.asarray(x) for x in a]),
-                    "rews": np.asarray(r),
-                    "terminations": np.asarray(te),
-                    "truncations": np.asarray(tr),
-                }
-            )
+        episodes = [_record_episode(env, act_fn, seed + i, flat) for i in range(n_episodes)]
     finally:
         env.close()
 
@@ -197,6 +175,31 @@ def record(
     return demos.with_obs_dtype(obs_dtype) if obs_dtype is not None else demos
 
 
+def _record_episode(env: gym.Env, act_fn: Any, seed: int, flat: bool) -> dict[str, np.ndarray]:
+    """One episode of ``act_fn`` from ``env.reset(seed=seed)``, as a
+    :meth:`~gym_drex.demos.Demonstrations.from_episodes` episode dict."""
+    obs_space, act_space = env.observation_space, env.action_space
+    obs, _ = env.reset(seed=seed)
+    o, a, r, te, tr = [obs], [], [], [], []
+    done = False
+    while not done:
+        action = _to_env_action(act_space, act_fn(obs))
+        obs, rew, terminated, truncated, _ = env.step(action)
+        o.append(obs)
+        a.append(action)
+        r.append(float(rew))
+        te.append(bool(terminated))
+        tr.append(bool(truncated))
+        done = terminated or truncated
+    return {
+        "obs": np.stack(o) if flat else flatten_batch(obs_space, o),
+        "acts": np.stack([np.asarray(x) for x in a]),
+        "rews": np.asarray(r),
+        "terminations": np.asarray(te),
+        "truncations": np.asarray(tr),
+    }
+
+
 def _evaluate(model: Any, env: gym.Env, n_episodes: int, seed: int) -> float:
     total = 0.0
     for k in range(n_episodes):
@@ -208,6 +211,35 @@ def _evaluate(model: Any, env: gym.Env, n_episodes: int, seed: int) -> float:
             total += float(rew)
             done = terminated or truncated
     return total / n_episodes
+
+
+def _stop_at_target(env_id: str, env_kwargs: dict | None, target_return: float,
+                    eval_every: int, eval_episodes: int, eval_seed: int,
+                    evals: list[list[float]]) -> Any:  # fmt: skip
+    """An SB3 callback that evaluates the policy every ``eval_every`` steps (appending
+    ``[steps, mean return]`` to ``evals``) and stops training at ``target_return``."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class _StopAtTarget(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.last = 0
+            self.eval_env = _make_env(env_id, env_kwargs)
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps - self.last < eval_every:
+                return True
+            self.last = self.num_timesteps
+            mean = _evaluate(self.model, self.eval_env, eval_episodes, eval_seed)
+            evals.append([int(self.num_timesteps), round(mean, 3)])
+            logger.info("%s: %d steps, deterministic eval return %.1f (target %.1f)",
+                        env_id, self.num_timesteps, mean, target_return)  # fmt: skip
+            return mean < target_return
+
+        def _on_training_end(self) -> None:
+            self.eval_env.close()
+
+    return _StopAtTarget()
 
 
 def train_demonstrator(
@@ -264,8 +296,6 @@ def train_demonstrator(
         if value < 1:
             raise ValueError(f"`{name}` should be at least 1. Received {value}")
     sb3, torch = _require_sb3()
-    from stable_baselines3.common.callbacks import BaseCallback
-
     torch.set_num_threads(1)
     ppo_kwargs = dict(ppo_kwargs or {})
     env = _make_env(env_id, env_kwargs)
@@ -273,33 +303,12 @@ def train_demonstrator(
     evals: list[list[float]] = []
     eval_seed = seed + 1_000_000
 
-    class _StopAtTarget(BaseCallback):
-        def __init__(self) -> None:
-            super().__init__()
-            self.last = 0
-            self.eval_env = _make_env(env_id, env_kwargs)
-
-        def _on_step(self) -> bool:
-            if self.num_timesteps - self.last < eval_every:
-                return True
-            self.last = self.num_timesteps
-            mean = _evaluate(self.model, self.eval_env, eval_episodes, eval_seed)
-            evals.append([int(self.num_timesteps), round(mean, 3)])
-            logger.info(
-                "%s: %d steps, deterministic eval return %.1f (target %.1f)",
-                env_id,
-                self.num_timesteps,
-                mean,
-                target_return,
-            )
-            return mean < target_return
-
-        def _on_training_end(self) -> None:
-            self.eval_env.close()
-
     start = time.perf_counter()
     model = sb3.PPO(policy, env, seed=seed, device="cpu", verbose=0, **ppo_kwargs)
-    callback = _StopAtTarget() if target_return is not None else None
+    callback = None
+    if target_return is not None:
+        callback = _stop_at_target(env_id, env_kwargs, target_return, eval_every, eval_episodes,
+                                   eval_seed, evals)  # fmt: skip
     model.learn(total_timesteps=timesteps, callback=callback)
     wall = time.perf_counter() - start
     env.close()
@@ -389,7 +398,7 @@ def load_policy(path: str | os.PathLike, *, algo: str | None = None) -> Any:
         if algo is None:
             raise ValueError(
                 f"could not tell which algorithm wrote {str(p)!r}; pass `algo` "
-                f"(--algo): one of {', '.join(_ALGOS)}"
+                f"(one of {', '.join(_ALGOS)})"
             )
     key = algo.lower()
     if key not in _ALGOS:
@@ -506,7 +515,7 @@ def from_minari(
     if env_id is None:
         if spec is None:
             raise ValueError(
-                f"Minari dataset {str(path_or_id)!r} records no env; pass `env_id` (--env)"
+                f"Minari dataset {str(path_or_id)!r} records no env; pass `env_id`"
             )
         env_id = spec.id
     env_kwargs = _jsonable(dict(spec.kwargs), "env_spec.kwargs") if spec is not None else {}

@@ -9,21 +9,34 @@ A model is a folder holding ``model.onnx`` and ``card.json``. Two places hold th
 
 Finding and listing models reads ``card.json`` only; it never starts onnxruntime, so
 ``import gym_drex`` stays cheap.
+
+The store knows nothing of Gymnasium ids: :mod:`gym_drex.registration` reads it (and
+imports it), and :func:`install` and :func:`remove` tell the functions in
+``_change_listeners`` (registration's, added when it is imported) what changed, so the
+ids follow the store within the process.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import re
 import shutil
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from gym_drex._format import CARD_FILENAME, FORMAT_VERSION, MODEL_FILENAME, atomic_dir
+from gym_drex._archive import ARCHIVE_SUFFIXES, extract
+from gym_drex._base_env import base_max_episode_steps, require_env_module
+from gym_drex._format import (
+    CARD_FILENAME,
+    FORMAT_VERSION,
+    MODEL_FILENAME,
+    atomic_dir,
+    sha256_file,  # noqa: F401 - it lived here before 1.0; gym_drex._format has it now
+)
 
 __all__ = [
     "ModelEntry",
@@ -35,10 +48,18 @@ __all__ = [
     "get_model",
     "install",
     "remove",
-    "sha256_file",
 ]
 
 _PACKAGE_DIR = Path(__file__).resolve().parent
+
+#: Called after :func:`install` or :func:`remove` changed the user store, with the
+#: removed model folder (None after an install).
+_change_listeners: list[Callable[[Path | None], None]] = []
+
+
+def _changed(removed: Path | None = None) -> None:
+    for listener in _change_listeners:
+        listener(removed)
 
 
 def home_dir() -> Path:
@@ -216,23 +237,6 @@ def find_models(source: str | None = None) -> list[ModelEntry]:
     return found
 
 
-def sha256_file(path: str | os.PathLike) -> str:
-    """Hex sha256 of a file, as ``card.json`` records it for ``model.onnx``.
-
-    Example:
-        >>> import tempfile, pathlib
-        >>> p = pathlib.Path(tempfile.mkdtemp()) / "x"
-        >>> _ = p.write_bytes(b"")
-        >>> sha256_file(p)[:8]
-        'e3b0c442'
-    """
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 class ModelNotFound(KeyError):
     """No model in the store has the id asked for (a KeyError, so ``except KeyError``
     catches it too).
@@ -276,79 +280,6 @@ def get_model(model_id: str) -> ModelEntry:
 
 
 # ------------------------------------------------------------------ install
-_ARCHIVE_SUFFIXES = (".zip", ".tar.gz", ".tgz", ".tar")
-
-
-def _check_member(name: str, archive: Path) -> None:
-    pure = Path(name)
-    if name.startswith(("/", "\\")) or pure.is_absolute() or (len(name) > 1 and name[1] == ":"):
-        raise ValueError(
-            f"Archive {str(archive)!r} should hold only relative paths. Member {name!r} is "
-            f"absolute; refusing to extract it"
-        )
-    if ".." in pure.parts or ".." in Path(name.replace("\\", "/")).parts:
-        raise ValueError(
-            f"Archive {str(archive)!r} should hold no '..' in member paths. Member {name!r} "
-            f"would land outside the target; refusing to extract it"
-        )
-
-
-def _extract(archive: Path, dest: Path) -> None:
-    """Extract after checking every member: relative paths, no '..', no links."""
-    import tarfile
-    import zipfile
-
-    name = archive.name.lower()
-    try:
-        if name.endswith(".zip"):
-            _extract_zip(archive, dest)
-        else:
-            _extract_tar(archive, dest)
-    except (zipfile.BadZipFile, tarfile.TarError, EOFError) as e:
-        kind = "zip" if name.endswith(".zip") else "tar"
-        raise ValueError(
-            f"`source` {str(archive)!r} should be a readable {kind} archive: {e}"
-        ) from None
-
-
-def _extract_zip(archive: Path, dest: Path) -> None:
-    import zipfile
-
-    with zipfile.ZipFile(archive) as zf:
-        for info in zf.infolist():
-            _check_member(info.filename, archive)
-            if (info.external_attr >> 16) & 0o170000 == 0o120000:
-                raise ValueError(
-                    f"Archive {str(archive)!r} should hold only files and folders. "
-                    f"Member {info.filename!r} is a symbolic link"
-                )
-        zf.extractall(dest)
-
-
-def _extract_tar(archive: Path, dest: Path) -> None:
-    import tarfile
-
-    with tarfile.open(archive) as tf:
-        members = tf.getmembers()
-        for m in members:
-            _check_member(m.name, archive)
-            if not (m.isfile() or m.isdir()):
-                raise ValueError(
-                    f"Archive {str(archive)!r} should hold only files and folders. Member "
-                    f"{m.name!r} is a {'link' if m.issym() or m.islnk() else 'special file'}"
-                )
-        for m in members:  # checked above; extract by hand so nothing else is honoured
-            target = dest / m.name
-            if m.isdir():
-                target.mkdir(parents=True, exist_ok=True)
-                continue
-            target.parent.mkdir(parents=True, exist_ok=True)
-            src = tf.extractfile(m)
-            assert src is not None
-            with src, open(target, "wb") as out:
-                shutil.copyfileobj(src, out)
-
-
 def _model_root(folder: Path, source: Path) -> Path:
     """The folder holding model.onnx: ``folder`` itself or its single sub-folder."""
     if (folder / MODEL_FILENAME).is_file():
@@ -362,17 +293,18 @@ def _model_root(folder: Path, source: Path) -> Path:
     )
 
 
+
+
 def _card_for_bare_onnx(
     onnx_path: Path, env_id: str | None, model_id: str | None, source: Path
 ) -> dict:
-    from gym_drex.registration import _base_max_episode_steps
     from gym_drex.reward_model import RewardModel
 
     model = RewardModel.load(onnx_path)
     env_id = env_id or model.env_id
     if not env_id:
         raise ValueError(
-            f"`env_id` (--env) should name the env of {str(source)!r}: the file records "
+            f"`env_id` should name the env of {str(source)!r}: the file records "
             f"none. Received None"
         )
     model_id = model_id or model.id or _default_id(env_id)
@@ -383,7 +315,7 @@ def _card_for_bare_onnx(
         "id": model_id,
         "env_id": env_id,
         "env_kwargs": model.env_kwargs,
-        "max_episode_steps": _base_max_episode_steps(env_id, load=True),
+        "max_episode_steps": base_max_episode_steps(env_id, load=True),
         "obs_space": model.obs_space,
         "act_space": model.act_space,
         "uses_action": model.uses_action,
@@ -429,7 +361,7 @@ def _verify(folder: Path, source: Path, *, bare: bool = False) -> dict:
     if not card_path.is_file():
         raise FileNotFoundError(
             f"`source` {str(source)!r} should hold {CARD_FILENAME} next to {MODEL_FILENAME} "
-            f"(or pass a bare .onnx file with --env)"
+            f"(or install a bare .onnx file, with `env_id`)"
         )
     try:
         entry = _parse_card(folder, "user")
@@ -443,12 +375,14 @@ def _verify(folder: Path, source: Path, *, bare: bool = False) -> dict:
             f"of {MODEL_FILENAME}. Received {want!r}"
         )
     model = RewardModel.load(folder)  # checks the sha256, the metadata and finite output
+    where = "`env_id`" if bare else f"`env_id` in {CARD_FILENAME} of {str(source)!r}"
+    require_env_module(entry.env_id, where)  # names the extra that installs it
     try:
         env = gym.make(entry.env_id, **entry.env_kwargs)
     except gym.error.Error as e:
         raise ValueError(
             f"`env_id` {entry.env_id!r} "
-            + ("(--env, or the .onnx file's metadata)" if bare
+            + ("(given, or read from the .onnx file's metadata)" if bare
                else f"in {CARD_FILENAME} of {str(source)!r}")
             + f" cannot be made: {e}"
         ) from None
@@ -503,40 +437,18 @@ def install(
             f"`source` should be a path (str or os.PathLike). Received {type(source).__name__}"
         )
     if model_id is not None:  # named as the flag, not as the card it would be written to
-        _check_id(model_id, "`model_id` (--id)")
+        _check_id(model_id, "`model_id`")
     source = Path(source).expanduser()
     if not source.exists():
         raise FileNotFoundError(
             f"`source` should be a model folder, a .zip/.tar.gz of one or a .onnx file. "
             f"{str(source)!r} does not exist"
         )
-    lower = source.name.lower()
     with tempfile.TemporaryDirectory(prefix="gym-drex-install-") as tmp:
-        staging = Path(tmp) / "model"
-        if source.is_dir():
-            folder = source
-        elif lower.endswith(_ARCHIVE_SUFFIXES):
-            staging.mkdir()
-            _extract(source, staging)
-            folder = _model_root(staging, source)
-        elif lower.endswith(".onnx"):
-            staging.mkdir()
-            shutil.copyfile(source, staging / MODEL_FILENAME)
-            card = _card_for_bare_onnx(staging / MODEL_FILENAME, env_id, model_id, source)
-            text = json.dumps(card, indent=2) + "\n"
-            (staging / CARD_FILENAME).write_text(text, encoding="utf-8")
-            folder = staging
-        else:
-            raise ValueError(
-                f"`source` should be a model folder, a .zip, .tar.gz or .onnx file. "
-                f"Received {str(source)!r}"
-            )
-        if source.is_dir():
-            folder = _model_root(folder, source)
-        bare = not source.is_dir() and lower.endswith(".onnx")
+        folder, bare = _staged(source, Path(tmp) / "model", env_id, model_id)
         if not bare and env_id is not None:
             raise ValueError(
-                f"`env_id` (--env) names the env of a bare .onnx file; {str(source)!r} has "
+                f"`env_id` names the env of a bare .onnx file; {str(source)!r} has "
                 f"a {CARD_FILENAME}, whose `env_id` is used. Received env_id={env_id!r}"
             )
         if not bare and model_id is not None:
@@ -547,35 +459,63 @@ def install(
         if clashes and not force:
             where = ", ".join(f"{e.source} {str(e.path)!r}" for e in clashes)
             raise FileExistsError(
-                f"Model id `{new_id}` is already installed ({where}); pass force=True "
-                f"(--force) to replace it"
+                f"Model id `{new_id}` is already installed ({where}); pass `force=True` "
+                f"to replace it"
             )
         _check_foreign_id(new_id)
         dest = user_models_dir() / new_id
         if dest.exists() and not force and all(e.path != dest for e in clashes):
             raise FileExistsError(
-                f"{str(dest)!r} already exists; pass force=True (--force) to replace it"
+                f"{str(dest)!r} already exists; pass `force=True` to replace it"
             )
         with atomic_dir(dest, force=True) as out:
-            for path in sorted(folder.rglob("*")):
-                rel = path.relative_to(folder)
-                if rel.parts[0].startswith(".") or (path.is_symlink() and path.is_dir()):
-                    continue
-                if path.is_dir():
-                    (out / rel).mkdir(parents=True, exist_ok=True)
-                elif path.is_file():  # a link to a file is copied as the file it names
-                    (out / rel).parent.mkdir(parents=True, exist_ok=True)
-                    shutil.copyfile(path, out / rel)
+            _copy_model(folder, out)
             _check_copy(out, card, source)
         for e in clashes:  # a forced install replaces user models under other names
             if e.source == "user" and e.path != dest:
                 shutil.rmtree(e.path)
-    from gym_drex.registration import register_models
-
-    register_models()
+    _changed()  # registration registers the new id
     entry = _read_entry(dest, "user")
     assert entry is not None
     return entry
+
+
+def _staged(source: Path, staging: Path, env_id: str | None,
+            model_id: str | None) -> tuple[Path, bool]:  # fmt: skip
+    """The model folder ``source`` names (an archive extracted, a bare ``.onnx`` given a
+    card, both in ``staging``), and whether ``source`` is a bare ``.onnx`` file."""
+    lower = source.name.lower()
+    if source.is_dir():
+        return _model_root(source, source), False
+    if lower.endswith(ARCHIVE_SUFFIXES):
+        staging.mkdir()
+        extract(source, staging)
+        return _model_root(staging, source), False
+    if lower.endswith(".onnx"):
+        staging.mkdir()
+        shutil.copyfile(source, staging / MODEL_FILENAME)
+        card = _card_for_bare_onnx(staging / MODEL_FILENAME, env_id, model_id, source)
+        text = json.dumps(card, indent=2) + "\n"
+        (staging / CARD_FILENAME).write_text(text, encoding="utf-8")
+        return staging, True
+    raise ValueError(
+        f"`source` should be a model folder, a .zip, .tar.gz or .onnx file. "
+        f"Received {str(source)!r}"
+    )
+
+
+def _copy_model(folder: Path, out: Path) -> None:
+    """Copy a model folder's files into ``out``; hidden entries and links to folders are
+    left out, and a link to a file is copied as the file it names."""
+    for path in sorted(folder.rglob("*")):
+        rel = path.relative_to(folder)
+        if rel.parts[0].startswith(".") or (path.is_symlink() and path.is_dir()):
+            continue
+        if path.is_dir():
+            (out / rel).mkdir(parents=True, exist_ok=True)
+        elif path.is_file():
+            (out / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(path, out / rel)
 
 
 def _check_copy(out: Path, card: dict, source: Path) -> None:
@@ -593,7 +533,7 @@ def _check_copy(out: Path, card: dict, source: Path) -> None:
 
 def _renamed_copy(folder: Path, source: Path, model_id: str, dest: Path) -> Path:
     """A copy of model ``folder`` at ``dest`` whose card's ``id`` is ``model_id``."""
-    _check_id(model_id, "`model_id` (--id)")
+    _check_id(model_id, "`model_id`")
     card_path = folder / CARD_FILENAME
     if not card_path.is_file():
         raise FileNotFoundError(
@@ -638,8 +578,6 @@ def remove(model_id: str) -> Path:
         ModelNotFound: if no user model has this id.
         ValueError: if the id belongs to a bundled model only.
     """
-    import gymnasium as gym
-
     entry = get_model(model_id)
     if entry.source != "user":
         raise ValueError(
@@ -647,10 +585,5 @@ def remove(model_id: str) -> Path:
             f"can be removed"
         )
     shutil.rmtree(entry.path)
-    spec = gym.registry.get(model_id)
-    if spec is not None and spec.kwargs.get("reward_model") == str(entry.path):
-        del gym.registry[model_id]
-        from gym_drex.registration import register_models
-
-        register_models()  # a bundled model of the same id comes back
+    _changed(entry.path)  # registration drops the id; a bundled one of that id comes back
     return entry.path

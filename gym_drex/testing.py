@@ -20,9 +20,9 @@ from gym_drex._format import (
     META_KEYS,
     MODEL_FILENAME,
     dumps_json,
+    sha256_file,
     space_to_json,
 )
-from gym_drex.store import sha256_file
 
 __all__ = ["make_linear_model", "make_mlp_model", "write_model_folder"]
 

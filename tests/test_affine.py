@@ -126,14 +126,20 @@ def test_graphs_with_a_hidden_layer_stay_on_onnxruntime(tmp_path):
     assert compile_affine(mlp.read_bytes(), "obs", None, 17, 0) is None
     assert RewardModel.load(mlp).backend == "onnxruntime"
     relu = tmp_path / "relu.onnx"
-    net = RewardNet(4, hidden=(6,), mean=np.zeros(4), std=np.ones(4))
+    net = RewardNet(4, hidden=(6,), output="tanh", mean=np.zeros(4), std=np.ones(4))
     save_onnx(to_onnx(RewardEnsemble([net]), {"obs_dim": 4}), relu)
     assert compile_affine(relu.read_bytes(), "obs", None, 4, 0) is None
     with pytest.raises(ValueError, match=r"`backend` 'numpy' cannot compute .*not an affine"):
         RewardModel.load(mlp, backend="numpy")
-    assert RewardModel.load(bundled_models_dir() / "pointmaze_umaze_dense").backend == (
-        "onnxruntime"
-    )  # its reward net is a 2x256 MLP
+
+
+def test_every_bundled_model_runs_on_the_numpy_backend():
+    """The bundled models are the improved preset's linear nets: all of them fold."""
+    folders = sorted(p for p in bundled_models_dir().iterdir() if (p / "model.onnx").is_file())
+    assert folders
+    assert {p.name: RewardModel.load(p).backend for p in folders} == {
+        p.name: "numpy" for p in folders
+    }
 
 
 def test_unreadable_bytes_are_not_folded():

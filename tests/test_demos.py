@@ -146,9 +146,9 @@ def test_misspelt_key_suggests_nearest(tmp_path, wrong, right):
     arrays = raw_arrays(make_demos())
     arrays[wrong] = arrays.pop(right)
     path = write(tmp_path, **arrays)
-    with pytest.raises(
-        DemonstrationsError, match=f"demos.npz: unknown key `{wrong}`; did you mean `{right}`"
-    ):
+    # the hint is in brackets, so that the sentence after it does not start with "?."
+    want = rf"demos.npz: unknown key `{wrong}` \(did you mean `{right}`\?\)\. Expected"
+    with pytest.raises(DemonstrationsError, match=want):
         Demonstrations.load(path)
 
 

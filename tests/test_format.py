@@ -31,7 +31,7 @@ def test_atomic_dir_refuses_then_replaces_only_when_complete(tmp_path):
     out = tmp_path / "model"
     out.mkdir()
     (out / "model.onnx").write_text("v1")
-    with pytest.raises(FileExistsError, match="already exists; pass force=True"):
+    with pytest.raises(FileExistsError, match="already exists; pass `force=True` to replace it"):
         with atomic_dir(out):
             pass
     with pytest.raises(RuntimeError), atomic_dir(out, force=True) as tmp:

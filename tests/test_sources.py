@@ -263,7 +263,7 @@ def test_cli_refuses_a_folder_or_the_wrong_algorithm(tmp_path, capsys):
     assert main(argv + ["-o", str(tmp_path), "--force"]) == 1
     assert "`--output` should be a file to write" in capsys.readouterr().err
     assert main(argv + ["-o", str(tmp_path / "d.npz"), "--algo", "SAC"]) == 1
-    assert "`algo` 'SAC' does not match" in capsys.readouterr().err
+    assert "--algo 'SAC' does not match" in capsys.readouterr().err  # in CLI words
     assert main(argv + ["-o", str(tmp_path / "d.npz"), "--algo", "a2c", "--episodes", "1",
                         "-q"]) == 0  # A2C shares PPO's policy class  # fmt: skip
 

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from gym_drex import store
+from gym_drex._format import sha256_file
 from gym_drex.cli import main
 from gym_drex.testing import make_linear_model, write_model_folder
 
@@ -73,17 +74,17 @@ def test_install_kinds(model_store, src, tmp_path, kind):
 
 def test_install_bare_onnx(model_store, tmp_path):
     onnx = make_linear_model(tmp_path / "r.onnx", env_id=None, obs_dim=17)
-    with pytest.raises(ValueError, match=r"`env_id` \(--env\) should name the env of .*r\.onnx'"):
+    with pytest.raises(ValueError, match=r"`env_id` should name the env of .*r\.onnx'"):
         store.install(onnx)
     entry = store.install(onnx, env_id="HalfCheetah-v5")
     model_store.registered.append(entry.id)
     assert entry.card["max_episode_steps"] == 1000  # the base env's registered limit
-    with pytest.raises(ValueError, match=r"`env_id` 'HalfCheetahh-v5' \(--env, or the \.onnx"):
+    with pytest.raises(ValueError, match=r"`env_id` 'HalfCheetahh-v5' \(given, or read from"):
         store.install(onnx, env_id="HalfCheetahh-v5")
-    with pytest.raises(ValueError, match=r"`model_id` \(--id\) should look like"):
+    with pytest.raises(ValueError, match=r"`model_id` should look like"):
         store.install(onnx, env_id="HalfCheetah-v5", model_id="bad id")
     assert entry.id == "DREX-Model-v0"  # from the file's metadata
-    assert entry.card["sha256"] == store.sha256_file(entry.model_path)
+    assert entry.card["sha256"] == sha256_file(entry.model_path)
     other = store.install(onnx, env_id="HalfCheetah-v5", model_id="DREX-TestBare-v2")
     model_store.registered.append(other.id)
     assert gym.make(other.id).spec.id == "DREX-TestBare-v2"
@@ -105,17 +106,17 @@ def test_install_under_another_id(model_store, src, tmp_path, kind):
     assert (src / "card.json").read_bytes() == before
     assert [e.id for e in store.find_models("user")] == ["DREX-TestRenamed-v1"]
     assert gym.make("DREX-TestRenamed-v1").spec.id == "DREX-TestRenamed-v1"
-    with pytest.raises(ValueError, match=r"`model_id` \(--id\) should look like .* "
-                                         r"Received 'not-an-id'"):
+    with pytest.raises(ValueError, match=r"`model_id` should look like .* Received 'not-an-id'"):
         store.install(src, model_id="not-an-id")
-    with pytest.raises(ValueError, match=r"`env_id` \(--env\) names the env of a bare .onnx"):
+    with pytest.raises(ValueError, match=r"`env_id` names the env of a bare .onnx"):
         store.install(src, env_id="Hopper-v5")
 
 
 def test_install_refuses_clash_unless_forced(model_store, src):
     store.install(src)
     model_store.registered.append(ID)
-    with pytest.raises(FileExistsError, match=r"`DREX-TestStore-v0` is already installed"):
+    with pytest.raises(FileExistsError, match=r"`DREX-TestStore-v0` is already installed.*"
+                                              r"pass `force=True` to replace it"):
         store.install(src)
     assert store.install(src, force=True).id == ID
 
@@ -279,8 +280,17 @@ def test_cli(model_store, src, capsys, tmp_path, monkeypatch):
     assert main(["models", "list", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["source"] == "user"
     assert main(["models", "info", ID]) == 0
-    info = json.loads(capsys.readouterr().out)
-    assert info["metrics"]["pearson"] == 0.8 and info["backend"] == "numpy"  # a linear net
+    info = capsys.readouterr().out.splitlines()
+    assert info[0] == f"{ID} (user model): a learned reward for HalfCheetah-v5"
+    assert 8 <= len(info) <= 15, info  # a summary for people, not the card
+    fields = dict(line.strip().split(":", 1) for line in info[1:])
+    assert fields["held out"].strip() == "pearson 0.800, spearman 0.750, pair accuracy 0.900"
+    assert fields["reward"].strip() == "R(s'), computed by numpy"  # a linear net
+    assert fields["files"].strip().startswith("README.txt (")  # the folder's files, sized
+    assert "card.json (" in fields["files"] and "model.onnx (" in fields["files"]
+    assert fields["needs"].strip() == "nothing to install"
+    assert main(["models", "info", ID, "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == store.get_model(ID).card  # the card as is
     assert main(["models", "install", str(src)]) == 1
     assert "already installed" in capsys.readouterr().err
     assert main(["models", "info", "DREX-Nope-v0"]) == 1
@@ -313,7 +323,7 @@ def test_cli_models_imports_no_torch(model_store, python):
 def test_sha256_file(tmp_path):
     p = tmp_path / "x"
     p.write_bytes(np.arange(10, dtype=np.uint8).tobytes())
-    assert store.sha256_file(p) == hashlib.sha256(bytes(range(10))).hexdigest()
+    assert sha256_file(p) == hashlib.sha256(bytes(range(10))).hexdigest()
 
 
 def test_readme_table_matches_the_bundled_cards():
@@ -339,10 +349,117 @@ def test_readme_table_matches_the_bundled_cards():
                 round(m["pearson"], 3), round(m["spearman"], 3), round(card["fit_time_s"])]
         assert shown == want, cells[0]
         # column 7, r on oracle PPO play: the bundled model's row in its fidelity results
-        short = {"DREX-PointMaze_UMazeDense-v0": "pointmaze_umazedense"}.get(
-            cells[0].strip().strip("`"), card["env_id"].split("-")[0].lower())
+        short = card["env_id"].split("-")[0].lower()
         fidelity = json.loads((Path(__file__).resolve().parents[1] / "benchmarks" / "results"
                                / f"fidelity_{short}.json").read_text())  # fmt: skip
         (row_f,) = [r for r in fidelity["rows"] if r["model"].startswith("models/")]
         assert row_f["sha256"] == card["sha256"], f"{cells[0]}: fidelity scored another file"
         assert number(cells[7]) == round(row_f["pearson"], 3), cells[0]
+
+
+# -------------------------------------------------- a model whose env needs a missing extra
+MISSING = "drex_test_not_installed"  # a module that no test environment has
+NEEDS_ID = "DREX-TestNeedsExtra-v0"
+
+
+@pytest.fixture
+def needs_extra(model_store, monkeypatch):
+    """A user model whose base env is ``drex_test_not_installed:Maze-v0``, a module that
+    ENV_EXTRAS (monkeypatched) says the robotics extra installs."""
+    from gym_drex import _base_env
+
+    monkeypatch.setitem(_base_env.ENV_EXTRAS, MISSING, "robotics")
+    folder = model_store.add("maze", model_id=NEEDS_ID, env_id=f"{MISSING}:Maze-v0", obs_dim=8)
+    assert model_store.register() == [NEEDS_ID]  # registered although its env cannot be made
+    return folder
+
+
+def test_the_extra_of_each_env_module_is_stated_once():
+    from gym_drex._base_env import ENV_EXTRAS, needs
+
+    assert ENV_EXTRAS == {"gymnasium_robotics": "robotics"}
+    assert needs("HalfCheetah-v5") is None  # Gymnasium's MuJoCo envs come with gym-drex
+    assert needs(f"{MISSING}.envs:Maze-v0") == f"the module {MISSING!r}, which is not installed"
+
+
+def test_making_a_model_whose_env_needs_a_missing_extra_names_the_extra(needs_extra):
+    want = (rf"`base_env_id` '{MISSING}:Maze-v0' needs the module '{MISSING}', which is not "
+            r"installed; install the robotics extra: pip install 'gym-drex\[robotics\]'")
+    with pytest.raises(ModuleNotFoundError, match=want) as e:
+        gym.make(NEEDS_ID)
+    assert e.value.name == MISSING
+    with pytest.raises(ModuleNotFoundError, match=want):
+        gym.make_vec(NEEDS_ID, num_envs=2)
+
+
+def test_models_list_and_info_say_what_a_model_needs(needs_extra, capsys, tmp_path, monkeypatch):
+    monkeypatch.setattr(store, "bundled_models_dir", lambda: tmp_path / "no-bundled-models")
+    assert main(["models", "list"]) == 0
+    header, row = capsys.readouterr().out.splitlines()
+    assert header.split() == ["ID", "ENV", "SOURCE", "CORR", "SIZE", "NEEDS"]
+    assert row.startswith(NEEDS_ID)
+    assert row.endswith("  the robotics extra (pip install 'gym-drex[robotics]')")
+    assert main(["models", "list", "--json"]) == 0
+    listed = json.loads(capsys.readouterr().out)
+    assert listed["needs"] == "the robotics extra (pip install 'gym-drex[robotics]')"
+    assert main(["models", "info", NEEDS_ID]) == 0
+    info = capsys.readouterr().out
+    assert "  needs:      the robotics extra (pip install 'gym-drex[robotics]')\n" in info
+    assert main(["models", "remove", NEEDS_ID]) == 0  # a model it cannot make still goes
+
+
+def test_models_list_has_no_needs_column_when_nothing_is_missing(model_store, src, capsys):
+    store.install(src)
+    model_store.registered.append(ID)
+    assert main(["models", "list"]) == 0
+    assert capsys.readouterr().out.splitlines()[0].split() == ["ID", "ENV", "SOURCE", "CORR",
+                                                              "SIZE"]  # fmt: skip
+
+
+def test_installing_a_model_whose_env_needs_a_missing_extra_names_it(model_store, tmp_path,
+                                                                     monkeypatch):  # fmt: skip
+    from gym_drex import _base_env
+
+    monkeypatch.setitem(_base_env.ENV_EXTRAS, MISSING, "robotics")
+    folder = write_model_folder(tmp_path / "maze", model_id=NEEDS_ID,
+                                env_id=f"{MISSING}:Maze-v0", obs_dim=8)  # fmt: skip
+    with pytest.raises(ModuleNotFoundError, match=r"`env_id` in card\.json of .* needs the "
+                       r"module .*pip install 'gym-drex\[robotics\]'"):  # fmt: skip
+        store.install(folder)
+    assert store.find_models("user") == []
+
+
+# ------------------------------------------------------------------ the import graph
+RUNTIME = ("reward_model", "_model_file", "_affine", "_format", "_base_env", "_archive",
+           "store", "registration", "wrappers", "demos", "_demos_checks")  # fmt: skip
+
+
+def _imports(module: str) -> set[str]:
+    import ast
+    from pathlib import Path
+
+    import gym_drex
+
+    tree = ast.parse((Path(gym_drex.__file__).parent / f"{module}.py").read_text())
+    found = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module:
+            found |= {node.module} | {f"{node.module}.{a.name}" for a in node.names}
+        elif isinstance(node, ast.Import):
+            found |= {a.name for a in node.names}
+    return found
+
+
+@pytest.mark.parametrize("module", RUNTIME)
+def test_the_runtime_imports_no_torch_and_no_training_half(module):
+    bad = {m for m in _imports(module)
+           if m.split(".")[0] == "torch" or m.startswith(("gym_drex.fit", "gym_drex.bench",
+                                                          "gym_drex.cli"))}  # fmt: skip
+    assert not bad, f"gym_drex/{module}.py imports {sorted(bad)}"
+
+
+def test_the_store_imports_neither_registration_nor_what_imports_it():
+    """registration imports the store; the store tells it of changes through listeners."""
+    assert not {m for m in _imports("store")
+                if m.startswith(("gym_drex.registration", "gym_drex.wrappers"))}  # fmt: skip
+    assert not {m for m in _imports("reward_model") if m.startswith("gym_drex.store")}

@@ -1,8 +1,9 @@
 """The wheel carries the pretrained models and works outside the source tree.
 
 Builds the wheel from this checkout (hatchling, via ``pip wheel``), checks its size and
-contents, installs it with ``--no-deps --no-index`` into a fresh virtual environment
-and makes ``gym_drex:DREX-HalfCheetah-v0`` there from another directory. The fresh venv
+contents (of each model only what the runtime reads: model.onnx and card.json),
+installs it with ``--no-deps --no-index`` into a fresh virtual environment and makes
+``gym_drex:DREX-HalfCheetah-v0`` there from another directory. The fresh venv
 borrows the dependencies (gymnasium, numpy, onnxruntime, ...) of the interpreter
 running the tests through a ``.pth`` file: a plain path line in a ``.pth`` file is
 appended to ``sys.path`` without the ``.pth`` files of that folder being processed, so
@@ -24,7 +25,8 @@ from pathlib import Path
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-MAX_WHEEL_BYTES = 5 * 1024 * 1024  # "well under 10 MB"
+MAX_WHEEL_BYTES = 1024 * 1024  # 1 MB: the code and, per model, model.onnx and card.json
+MODEL_FILES = ("card.json", "model.onnx")  # what the runtime reads; demos and reports stay
 BUNDLED = sorted(p.name for p in (REPO_ROOT / "models").iterdir() if (p / "card.json").is_file())
 
 
@@ -77,9 +79,9 @@ def test_wheel_is_small_and_carries_the_models(wheel):
     with zipfile.ZipFile(wheel) as zf:
         names = set(zf.namelist())
         assert BUNDLED, "no models/ folder with a card.json in the checkout"
-        for model in BUNDLED:
-            for f in ("model.onnx", "card.json"):
-                assert f"gym_drex/models/{model}/{f}" in names
+        shipped = sorted(n.removeprefix("gym_drex/models/") for n in names
+                         if n.startswith("gym_drex/models/"))  # fmt: skip
+        assert shipped == [f"{m}/{f}" for m in BUNDLED for f in MODEL_FILES]
         assert "gym_drex/models/halfcheetah/model.onnx" in names
         card = json.loads(zf.read("gym_drex/models/halfcheetah/card.json"))
         assert card["id"] == "DREX-HalfCheetah-v0"
@@ -125,3 +127,7 @@ def test_installed_cli_lists_the_bundled_models(venv, tmp_path):
     out = _run([str(exe), "models", "list"], cwd=cwd, env=_clean_env(tmp_path)).stdout
     rows = [line for line in out.splitlines() if line.startswith("DREX-HalfCheetah-v0")]
     assert rows and "bundled" in rows[0], out
+    info = _run([str(exe), "models", "info", "DREX-HalfCheetah-v0"], cwd=cwd,
+                env=_clean_env(tmp_path)).stdout  # fmt: skip
+    (files,) = [line for line in info.splitlines() if line.strip().startswith("files:")]
+    assert "card.json" in files and "model.onnx" in files and "demos.npz" not in files, info

@@ -65,26 +65,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         metavar="PATH_OR_ID",
         help="convert a local Minari dataset (a folder, or an id in the local datasets dir)",
     )
-    p.add_argument(
-        "--target-return",
-        type=float,
-        metavar="R",
-        help="with --train-timesteps: stop once a deterministic evaluation reaches R",
-    )
-    p.add_argument(
-        "--eval-every", type=int, default=None, metavar="N",
-        help="with --train-timesteps: steps between evaluations (default 10000)",
-    )  # fmt: skip
-    p.add_argument(
-        "--eval-episodes", type=int, default=None, metavar="K",
-        help="with --train-timesteps: episodes per evaluation (default 3)",
-    )  # fmt: skip
-    p.add_argument(
-        "--ppo-kwargs",
-        default=None,
-        metavar="JSON",
-        help="extra stable_baselines3.PPO arguments, e.g. '{\"n_steps\": 512}'",
-    )
+    _add_training_options(p)
     p.add_argument(
         "--algo",
         default=None,
@@ -117,13 +98,37 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         default="keep",
         help="dtype of the stored observations (float32 halves the file; default keep)",
     )
-    p.add_argument(
-        "--save-policy", metavar="ZIP", help="with --train-timesteps: keep the trained policy"
-    )
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     p.add_argument("-q", "--quiet", action="store_true", help="print only errors")
     p.set_defaults(func=run)
     return p
+
+
+def _add_training_options(p: argparse.ArgumentParser) -> None:
+    """The options of ``--train-timesteps``: the weak PPO demonstrator trained here."""
+    p.add_argument(
+        "--target-return",
+        type=float,
+        metavar="R",
+        help="with --train-timesteps: stop once a deterministic evaluation reaches R",
+    )
+    p.add_argument(
+        "--eval-every", type=int, default=None, metavar="N",
+        help="with --train-timesteps: steps between evaluations (default 10000)",
+    )  # fmt: skip
+    p.add_argument(
+        "--eval-episodes", type=int, default=None, metavar="K",
+        help="with --train-timesteps: episodes per evaluation (default 3)",
+    )  # fmt: skip
+    p.add_argument(
+        "--ppo-kwargs",
+        default=None,
+        metavar="JSON",
+        help="extra stable_baselines3.PPO arguments, e.g. '{\"n_steps\": 512}'",
+    )
+    p.add_argument(
+        "--save-policy", metavar="ZIP", help="with --train-timesteps: keep the trained policy"
+    )
 
 
 def _check_free(path: str, flag: str, force: bool) -> None:
@@ -158,7 +163,8 @@ def run(args: argparse.Namespace) -> int:
             logging.getLogger("gym_drex.sources").removeHandler(handler)
 
 
-def _run(args: argparse.Namespace, demonstrators) -> int:  # noqa: ANN001
+def _check_args(args: argparse.Namespace) -> None:
+    """Refuse option combinations that cannot work, before anything is trained or read."""
     if args.env is None and args.from_minari is None:
         raise ValueError("`ENV` is required with --policy and --train-timesteps")
     only_training = {"--save-policy": args.save_policy, "--target-return": args.target_return,
@@ -177,12 +183,16 @@ def _run(args: argparse.Namespace, demonstrators) -> int:  # noqa: ANN001
     _check_free(args.output, "--output", args.force)
     if args.save_policy:
         _check_free(args.save_policy, "--save-policy", args.force)
+
+
+def _run(args: argparse.Namespace, demonstrators) -> int:  # noqa: ANN001
+    _check_args(args)
     from gym_drex.cli.fit import parse_json_object
 
     env_kwargs = parse_json_object(args.env_kwargs, "--env-kwargs")
     ppo_kwargs = parse_json_object(args.ppo_kwargs, "--ppo-kwargs")
     if ppo_kwargs:
-        from gym_drex.bench.train import check_ppo_overrides
+        from gym_drex.bench.ppo_settings import check_ppo_overrides
 
         check_ppo_overrides(ppo_kwargs, "--ppo-kwargs")
     for module in args.env_module:
@@ -198,37 +208,7 @@ def _run(args: argparse.Namespace, demonstrators) -> int:  # noqa: ANN001
     obs_dtype = _DTYPES[args.obs_dtype]
     say = (lambda *_: None) if args.quiet else print
 
-    if args.from_minari is not None:
-        demos = demonstrators.from_minari(
-            args.from_minari, env_id=args.env, n_episodes=args.episodes, obs_dtype=obs_dtype
-        )
-    else:
-        if args.policy is not None:
-            policy = demonstrators.load_policy(args.policy, algo=args.algo)
-        else:
-            policy = demonstrators.train_demonstrator(
-                args.env,
-                timesteps=args.train_timesteps,
-                seed=args.seed,
-                target_return=args.target_return,
-                env_kwargs=env_kwargs,
-                eval_every=10_000 if args.eval_every is None else args.eval_every,
-                eval_episodes=3 if args.eval_episodes is None else args.eval_episodes,
-                ppo_kwargs=ppo_kwargs,
-            )
-            # The demonstrators module's log (shown unless --quiet) says how long it trained.
-            if args.save_policy:
-                demonstrators.save_policy(policy, args.save_policy)
-                say(f"saved the demonstrator policy to {args.save_policy}")
-        demos = demonstrators.record(
-            args.env,
-            policy,
-            n_episodes=args.episodes or 5,
-            seed=args.seed,
-            deterministic=not args.stochastic,
-            env_kwargs=env_kwargs,
-            obs_dtype=obs_dtype,
-        )
+    demos = _demos(args, demonstrators, env_kwargs, ppo_kwargs, obs_dtype, say)
     demos.save(args.output)
     returns = demos.returns
     ret = (
@@ -242,3 +222,38 @@ def _run(args: argparse.Namespace, demonstrators) -> int:  # noqa: ANN001
         f"{demos.n_steps} steps{ret}"
     )
     return 0
+
+
+def _demos(args: argparse.Namespace, demonstrators, env_kwargs: dict, ppo_kwargs: dict | None,
+           obs_dtype, say):  # noqa: ANN001  # fmt: skip
+    """The demonstrations from the source the options name: Minari, a policy, or training."""
+    if args.from_minari is not None:
+        return demonstrators.from_minari(
+            args.from_minari, env_id=args.env, n_episodes=args.episodes, obs_dtype=obs_dtype
+        )
+    if args.policy is not None:
+        policy = demonstrators.load_policy(args.policy, algo=args.algo)
+    else:
+        policy = demonstrators.train_demonstrator(
+            args.env,
+            timesteps=args.train_timesteps,
+            seed=args.seed,
+            target_return=args.target_return,
+            env_kwargs=env_kwargs,
+            eval_every=10_000 if args.eval_every is None else args.eval_every,
+            eval_episodes=3 if args.eval_episodes is None else args.eval_episodes,
+            ppo_kwargs=ppo_kwargs,
+        )
+        # The demonstrators module's log (shown unless --quiet) says how long it trained.
+        if args.save_policy:
+            demonstrators.save_policy(policy, args.save_policy)
+            say(f"saved the demonstrator policy to {args.save_policy}")
+    return demonstrators.record(
+        args.env,
+        policy,
+        n_episodes=args.episodes or 5,
+        seed=args.seed,
+        deterministic=not args.stochastic,
+        env_kwargs=env_kwargs,
+        obs_dtype=obs_dtype,
+    )
