@@ -2,10 +2,10 @@
 # Rebuilds every bundled reward model from the demos it was fit from.
 # Run from the repository root: bash models/rebuild.sh [name ...]
 # Each fit is seeded (seed 0), so a rebuild gives the same model.onnx (same sha256)
-# on the same library versions and CPU kernels. The files here were fit with the
-# versions in benchmarks/constraints.txt on an earlier machine; on the current one a
-# rebuild gives other models (README, "Seeded runs are reproducible"), except Ant's,
-# which was refit there (fa049a8d).
+# on the same library versions and CPU kernels (report.json `versions` lists them).
+# The files here were fit with the versions in benchmarks/constraints.txt on an
+# earlier machine; on another machine a rebuild can give other models, except Ant's,
+# which was refit on the current one (fa049a8d).
 set -euo pipefail
 build() {  # build NAME DEMOS [extra fit options...]
   local name=$1 demos=$2; shift 2
@@ -18,12 +18,9 @@ run() { if [ ${#want[@]} -eq 0 ] || [[ " ${want[*]} " == *" $1 "* ]]; then build
 run halfcheetah benchmarks/demos/halfcheetah.npz
 run hopper benchmarks/demos/hopper.npz
 run walker2d benchmarks/demos/walker2d.npz
-# Ant keeps the +1 offset: with the absorbing one (the default) its reward correlates at
-# -0.36 on oracle play (0.95 with +1), and before the standardisation fix PPO on it
-# reached -1226 at 200k steps (-27 with +1). The fit's guard does not catch this case
-# (benchmarks/RESULTS.md, "Ant: a refit after the standardisation fix").
+# Ant keeps the +1 offset: with the absorbing one (the default) its reward correlates
+# at -0.36 on oracle play (0.95 with +1), and PPO on it fell to -1226 at 200k steps
+# (-27 with +1). The fit's guard does not catch this case (docs/).
 run ant benchmarks/demos/ant.npz --offset floor
-# Goal-conditioned: a linear reward cannot express distance to the goal (pair accuracy
-# 0.39 on held-out pairs), so this one keeps the 2x256 MLP.
-run pointmaze_umaze_dense benchmarks/demos/pointmaze_umaze_dense.npz --horizon 300 \
-  --reward-hidden 256,256 --reward-lr 1e-4 --reward-weight-decay 1e-4
+# PointMaze is no longer bundled: its reward imitated the demonstrator rather than
+# ranking progress (r = -0.14 on oracle play). Its demos stay in benchmarks/demos/.

@@ -30,11 +30,11 @@ def pendulum_demos(n_episodes: int = 2, steps: int = 100, env_id: str = "Pendulu
     return Demonstrations.from_episodes(env_id, eps)
 
 
+#: A budget small enough for a fit in about a second (the method is the preset's).
+TINY = dict(noise_levels=4, rollouts_per_level=3, eval_rollouts_per_level=1, horizon=60,
+            n_pairs=200, n_val_pairs=50, bc_max_epochs=20, reward_max_epochs=3)  # fmt: skip
+
+
 def tiny_config(**kw) -> FitConfig:
-    base = dict(
-        noise_levels=4, rollouts_per_level=3, eval_rollouts_per_level=1, horizon=60,
-        snippet_length=20, n_pairs=200, n_val_pairs=50, reward_hidden=(32, 32),
-        bc_hidden=(32, 32), bc_max_epochs=20, reward_max_epochs=3, reward_lr=1e-3,
-    )  # fmt: skip
-    base.update(kw)
-    return FitConfig(**base)
+    """A FitConfig on the :data:`TINY` budget; ``kw`` overrides any field."""
+    return FitConfig(**{**TINY, **kw})

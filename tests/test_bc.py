@@ -5,6 +5,7 @@ import pytest
 from gymnasium.spaces import Box, Discrete
 
 from gym_drex.fit.bc import input_stats, train_bc
+from gym_drex.fit.config import FitConfig
 
 
 def test_input_stats_gives_unit_scale_to_dims_that_do_not_move():
@@ -19,9 +20,9 @@ def test_input_stats_gives_unit_scale_to_dims_that_do_not_move():
     assert scale.dtype == np.float32 and mean.dtype == np.float32
 
 
-def _cloned(obs, acts, act_space):
-    return train_bc(obs, acts, Box(-np.inf, np.inf, (obs.shape[1],)), act_space, hidden=(16,),
-                    batch_size=32, max_epochs=30, rng=np.random.default_rng(0))  # fmt: skip
+def _cloned(obs, acts, act_space, **kw):
+    return train_bc(obs, acts, Box(-np.inf, np.inf, (obs.shape[1],)), act_space,
+                    FitConfig(**{"bc_max_epochs": 30, **kw}))  # fmt: skip
 
 
 def test_bc_policy_stays_sane_when_a_dim_constant_in_the_demos_moves():
@@ -51,3 +52,20 @@ def test_train_bc_learns_a_discrete_policy_and_keeps_the_best_epoch():
 def test_train_bc_refuses_fewer_than_two_transitions():
     with pytest.raises(ValueError, match="at least 2 transitions"):
         _cloned(np.zeros((1, 2), np.float32), np.zeros((1, 1), np.float32), Box(-1, 1, (1,)))
+
+
+def test_train_bc_reads_the_method_and_the_seed():
+    """The preset's net (2x256), its validation split (a tenth), and the config's seed
+    for the split and the shuffling: the same config gives the same policy."""
+    import torch
+
+    g = np.random.default_rng(3)
+    obs = g.normal(size=(300, 2)).astype(np.float32)
+    acts = np.tanh(obs[:, :1]).astype(np.float32)
+    runs = []
+    for seed in (0, 0, 1):
+        torch.manual_seed(0)
+        runs.append(_cloned(obs, acts, Box(-1, 1, (1,)), seed=seed, bc_max_epochs=3))
+    sizes = [m.out_features for m in runs[0].policy.net if isinstance(m, torch.nn.Linear)]
+    assert sizes == [256, 256, 1] and runs[0].epochs == 3
+    assert runs[0].val_loss == runs[1].val_loss != runs[2].val_loss

@@ -10,8 +10,9 @@ from fit_helpers import tiny_config
 
 import gym_drex
 from gym_drex import Demonstrations, LearnedRewardWrapper, RewardModel
-from gym_drex.fit.bc import train_bc
 from gym_drex.bench.train import resolve_target, train_policy
+from gym_drex.fit.bc import train_bc
+from gym_drex.fit.config import FitConfig
 
 
 def record(env_id, policy, n=2, steps=80):
@@ -60,12 +61,12 @@ def test_still_pose_on_dict_observations_and_discrete_actions():
         return np.clip(-2 * o["angle"][1:2] - 0.5 * o["velocity"], -2, 2)
 
     res = gym_drex.fit(record("DrexTestDictPendulum-v0", policy),
-                       config=tiny_config(still_pose_level=0.5))  # fmt: skip
-    assert res.card["fit_config"]["still_pose_level"] == 0.5
-    cartpole = record("CartPole-v1", lambda o: int(o[2] > 0), steps=60)
-    cfg = tiny_config(horizon=50, noise="epsilon", still_pose_level=0.5)
-    assert gym_drex.fit(cartpole, config=cfg).card["fit_config"]["still_pose_level"] == 0.5
-    with pytest.raises(ValueError, match="`still_pose_level` with `use_action` needs a Box"):
+                       config=tiny_config(still_pose=True))  # fmt: skip
+    assert res.card["fit_config"]["still_pose"] is True
+    cartpole = record("CartPole-v1", lambda o: int(o[2] > 0), n=4, steps=60)
+    cfg = tiny_config(horizon=50, noise="epsilon", still_pose=True)
+    assert gym_drex.fit(cartpole, config=cfg).card["fit_config"]["still_pose"] is True
+    with pytest.raises(ValueError, match="`still_pose` with `use_action` needs a Box"):
         gym_drex.fit(cartpole, config=dataclasses.replace(cfg, use_action=True))
 
 
@@ -81,17 +82,19 @@ def test_discrete_actions_with_an_action_dependent_reward(tmp_path):
     assert r == pytest.approx(float(res.predict(obs[None], np.array([[0.0, 1.0]]))[0]), abs=1e-5)
 
 
-def test_the_default_noise_falls_back_to_epsilon_on_discrete_actions(tmp_path):
+def test_the_preset_noise_is_epsilon_on_discrete_actions(tmp_path):
+    """The improved preset's OU noise needs a Box: on Discrete actions the preset's noise
+    is epsilon-greedy, the only type defined there (no warning: it is the preset's)."""
     demos = record("CartPole-v1", lambda o: int(o[2] + 0.5 * o[3] > 0), steps=120)
-    assert tiny_config().noise == "ou"
-    msg = "Discrete actions and `noise` 'ou'.*using noise='epsilon'"
-    with pytest.warns(UserWarning, match=msg):
-        res = gym_drex.fit(demos, config=tiny_config(horizon=100), out_dir=tmp_path / "m")
+    assert tiny_config().noise is None and tiny_config().method.noise == "ou"
+    res = gym_drex.fit(demos, config=tiny_config(horizon=100), out_dir=tmp_path / "m")
     assert res.card["fit_config"]["noise"] == "epsilon"  # the card records what ran
+    with pytest.raises(ValueError, match="`noise` 'ou' needs a Box action space"):
+        gym_drex.fit(demos, config=tiny_config(horizon=100, noise="ou"))
 
 
 def test_gaussian_noise_on_discrete_actions_is_refused_before_training():
-    demos = record("CartPole-v1", lambda o: int(o[2] > 0), steps=60)
+    demos = record("CartPole-v1", lambda o: int(o[2] > 0), n=4, steps=60)
     with pytest.raises(ValueError, match="`noise` 'gaussian' needs a Box action space"):
         gym_drex.fit(demos, config=tiny_config(noise="gaussian"))
 
@@ -109,7 +112,6 @@ def test_bc_on_discrete_with_a_start_offset():
     space = gym.spaces.Discrete(3, start=1)
     x = np.random.default_rng(0).normal(size=(300, 2)).astype(np.float32)
     y = np.where(x[:, 0] > 0, 3, 1)
-    res = train_bc(x, y, gym.spaces.Box(-9, 9, (2,)), space, hidden=(16,), batch_size=32,
-                   max_epochs=30, rng=np.random.default_rng(0))  # fmt: skip
+    res = train_bc(x, y, gym.spaces.Box(-9, 9, (2,)), space, FitConfig(bc_max_epochs=30))
     acts = res.policy.act(x)
     assert set(np.unique(acts)) <= {1, 2, 3} and (acts == y).mean() > 0.9

@@ -3,9 +3,14 @@
 Read :func:`gym_drex.fit.pipeline.fit` top to bottom: its four stages are one module each,
 :mod:`~gym_drex.fit.bc` (behaviour cloning), :mod:`~gym_drex.fit.noise` and
 :mod:`~gym_drex.fit.rollouts` (noise injection), :mod:`~gym_drex.fit.preferences`
-(automatic ranking and the loss) and :mod:`~gym_drex.fit.reward_net` (reward learning);
-:mod:`~gym_drex.fit.export` writes the ONNX file and :mod:`~gym_drex.fit.report` the
-report.
+(automatic ranking and the loss) and :mod:`~gym_drex.fit.reward_net` (reward learning),
+which :mod:`~gym_drex.fit.offset` ends with the reward's constant. Each stage function
+takes the :class:`~gym_drex.fit.config.FitConfig`, whose ``method`` is the preset's
+table of constants (:mod:`~gym_drex.fit.config`); none has defaults of its own.
+:mod:`~gym_drex.fit.checks` refuses what a fit cannot learn from (fewer than 100 demo
+transitions, say) and words the warnings; :mod:`~gym_drex.fit.export` writes the ONNX
+file, :mod:`~gym_drex.fit.card` card.json and report.json, and
+:mod:`~gym_drex.fit.report` the metrics and the plot.
 
 ``gym_drex.fit`` is both this package and the public function ``gym_drex.fit(demos,
 ...)``: the package's module object is callable and forwards to
@@ -29,8 +34,9 @@ import types
 from typing import Any
 
 from gym_drex.fit._mujoco import MujocoWarning
+from gym_drex.fit.checks import FitWarning
 
-__all__ = ["MujocoWarning", "require_torch"]
+__all__ = ["FitWarning", "MujocoWarning", "require_torch"]
 
 
 def require_torch() -> None:

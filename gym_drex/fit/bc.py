@@ -1,20 +1,28 @@
 """Stage 1 of D-REX: behaviour cloning of the demonstrator.
 
-A deterministic MLP policy: mean-squared error on actions for Box action spaces
-(outputs squashed into the action bounds), cross-entropy for Discrete. A validation
-split drives early stopping; the best validation epoch is kept.
+A deterministic MLP policy (``Method.bc_hidden``): mean-squared error on actions for
+Box action spaces (outputs squashed into the action bounds, each dimension rescaled to
+[-1, 1] so every one counts the same), cross-entropy for Discrete. A held-out share
+of the transitions (``Method.bc_val_fraction``) drives early stopping and the best
+validation epoch is kept: D-REX only needs a policy that acts like the demonstrator
+when no noise is added, and a clone that overfits a few demos ranks its own noise
+worse. Observations are standardised with the demos' statistics, a dimension that
+never moves in them getting scale 1 (see :func:`input_stats`).
 """
 
 from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 from gymnasium import spaces
 from torch import nn
+
+from gym_drex.fit.config import FitConfig
 
 __all__ = ["BCPolicy", "BCResult", "train_bc", "mlp", "input_stats"]
 
@@ -66,7 +74,7 @@ class BCPolicy(nn.Module):
 
     Example:
         >>> from gymnasium.spaces import Box
-        >>> pi = BCPolicy(Box(-1, 1, (3,)), Box(-2, 2, (2,)), np.zeros(3), np.ones(3))
+        >>> pi = BCPolicy(Box(-1, 1, (3,)), Box(-2, 2, (2,)), np.zeros(3), np.ones(3), (8,))
         >>> pi.act(np.zeros((4, 3), np.float32)).shape
         (4, 2)
     """
@@ -77,7 +85,7 @@ class BCPolicy(nn.Module):
         act_space: spaces.Space,
         obs_mean: np.ndarray,
         obs_std: np.ndarray,
-        hidden: tuple[int, ...] = (256, 256),
+        hidden: tuple[int, ...],
     ) -> None:
         super().__init__()
         self.act_space = act_space
@@ -122,7 +130,8 @@ class BCPolicy(nn.Module):
 
         Example:
             >>> from gymnasium.spaces import Box, Discrete
-            >>> pi = BCPolicy(Box(-1, 1, (3,)), Discrete(4, start=1), np.zeros(3), np.ones(3))
+            >>> pi = BCPolicy(Box(-1, 1, (3,)), Discrete(4, start=1), np.zeros(3), np.ones(3),
+            ...               (8,))
             >>> bool(np.all(pi.act(np.zeros((6, 3), np.float32)) >= 1))
             True
         """
@@ -141,7 +150,7 @@ class BCResult:
         >>> from gymnasium.spaces import Box
         >>> x = np.random.default_rng(0).normal(size=(50, 3)).astype(np.float32)
         >>> r = train_bc(x, np.tanh(x[:, :1]), Box(-9, 9, (3,)), Box(-1, 1, (1,)),
-        ...              hidden=(8,), max_epochs=2, rng=np.random.default_rng(0))
+        ...              FitConfig(bc_max_epochs=2))
         >>> r.epochs <= 2 and r.val_loss >= 0
         True
     """
@@ -157,22 +166,19 @@ def train_bc(
     acts: np.ndarray,
     obs_space: spaces.Space,
     act_space: spaces.Space,
+    config: FitConfig,
     *,
-    hidden: tuple[int, ...] = (256, 256),
-    lr: float = 1e-3,
-    batch_size: int = 256,
-    max_epochs: int = 200,
-    patience: int = 10,
-    val_fraction: float = 0.1,
-    rng: np.random.Generator,
-    progress=None,
+    progress: Callable[[int, float], None] | None = None,
 ) -> BCResult:
     """Clone ``(obs, acts)`` pairs into a deterministic policy, with early stopping.
+
+    The method's constants (``config.method.bc_*``) set the net and the training,
+    ``config.bc_max_epochs`` the most epochs, ``config.seed`` the split and the
+    shuffling (torch, which initialises the net, is seeded by the caller).
 
     Args:
         obs: ``(N, obs_dim)`` flat observations s_t.
         acts: ``(N, *act_shape)`` actions a_t taken in them.
-        rng: the generator that splits and shuffles (torch is seeded by the caller).
         progress: optional callable ``(epoch, val_loss)`` for a progress bar.
 
     Example:
@@ -180,24 +186,25 @@ def train_bc(
         >>> _ = torch.manual_seed(0)
         >>> x = np.random.default_rng(0).normal(size=(200, 3)).astype(np.float32)
         >>> y = np.tanh(x[:, :2])
-        >>> r = train_bc(x, y, Box(-9, 9, (3,)), Box(-1, 1, (2,)), hidden=(32,),
-        ...              batch_size=32, max_epochs=50, rng=np.random.default_rng(0))
+        >>> r = train_bc(x, y, Box(-9, 9, (3,)), Box(-1, 1, (2,)), FitConfig(bc_max_epochs=50))
         >>> r.val_loss < 0.05
         True
     """
+    m = config.method
+    rng = np.random.default_rng([config.seed, 1])
     n = len(obs)
     if n < 2:
         raise ValueError(f"behaviour cloning needs at least 2 transitions. Received {n}")
     obs = np.asarray(obs, np.float32).reshape(n, -1)
     mean, std = input_stats(obs)
-    policy = BCPolicy(obs_space, act_space, mean, std, hidden)
+    policy = BCPolicy(obs_space, act_space, mean, std, m.bc_hidden)
     discrete = policy.discrete
     if discrete:  # class indices 0..n-1, whatever the space's start
         y = np.asarray(acts).reshape(n) - int(act_space.start)
     else:
         y = np.asarray(acts, np.float32).reshape(n, -1)
     perm = rng.permutation(n)
-    n_val = max(1, int(round(val_fraction * n)))
+    n_val = max(1, int(round(m.bc_val_fraction * n)))
     val_idx, tr_idx = perm[:n_val], perm[n_val:]
     x_t = torch.as_tensor(obs)
     y_t = torch.as_tensor(y, dtype=torch.long if discrete else torch.float32)
@@ -212,14 +219,14 @@ def train_bc(
     else:
         loss_fn = nn.functional.mse_loss
 
-    opt = torch.optim.Adam(policy.parameters(), lr=lr)
+    opt = torch.optim.Adam(policy.parameters(), lr=m.bc_lr)
     best, best_state, bad, epoch, train_loss = math.inf, None, 0, 0, math.nan
-    for epoch in range(1, max_epochs + 1):
+    for epoch in range(1, config.bc_max_epochs + 1):
         policy.train()
         order = tr_idx[rng.permutation(len(tr_idx))]
         losses = []
-        for start in range(0, len(order), batch_size):
-            b = order[start : start + batch_size]
+        for start in range(0, len(order), m.bc_batch_size):
+            b = order[start : start + m.bc_batch_size]
             loss = loss_fn(policy(x_t[b]), y_t[b])
             opt.zero_grad()
             loss.backward()
@@ -234,7 +241,7 @@ def train_bc(
             best, best_state, bad = val, copy.deepcopy(policy.state_dict()), 0
         else:
             bad += 1
-            if bad >= patience:
+            if bad >= m.bc_patience:
                 break
     if best_state is not None:
         policy.load_state_dict(best_state)

@@ -1,70 +1,167 @@
-"""FitConfig: every knob of the D-REX pipeline, with the two presets.
+"""What a fit is made of: the method a preset fixes, and what a user chooses.
 
-The dataclass is the single source of truth: the CLI builds one ``--option`` per field
-from the field's ``help`` metadata. This module imports no torch, so ``gym-drex fit
---help`` stays fast.
+Two layers, so that each number is stated once:
+
+* :class:`Method`: the constants of a method, one frozen table per preset:
+  :data:`IMPROVED` (the source paper's recipe with our measured deviations, the default)
+  and :data:`DREX` (baseline D-REX, Brown et al. 2019, as its released code runs it).
+  Network sizes, learning rates, the preference loss's discount, noise tolerance and
+  clip, the snippet length, early-stopping patience: a user does not tune these, and a
+  stage function reads them from ``config.method``, never from a default of its own.
+* :class:`FitConfig`: what a user configures: the preset, the noise type, the seed,
+  the rollout horizon, the offset rule, the still-pose prior, whether the reward reads
+  the action, and the budget knobs that tests and quick runs shrink (noise levels,
+  rollouts, pairs, epochs). The CLI exposes the first group, not the budget.
+
+Why these and not more: every other knob the project tried either became the
+preset's value or lost and was removed (benchmarks/RESULTS.md lists what was tried).
+Two constants are not knobs at all: torch runs on one thread during a fit (more
+threads make runs slower on small machines and break bit-for-bit reproduction), and
+all rollouts of a stage step as one batch (the batch size is part of what a seeded
+fit reproduces: the cloned policy's batched matmul rounds per batch size).
+
+This module imports no torch, so ``gym-drex fit --help`` stays fast.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
-from dataclasses import dataclass, field
+import difflib
+from dataclasses import dataclass
 from typing import Any, Literal
 
 __all__ = [
-    "FitConfig", "NOISE_TYPES", "PRESETS", "DEFAULT_NOISE", "OFFSET_RULES", "TERMINATION_RULES",
-    "LEGACY_KNOBS",
-    "FIT_SEED_STRIDE",
-    "noise_for_actions", "offset_for_env", "with_legacy_knobs",
+    "FitConfig", "Method", "IMPROVED", "DREX", "METHODS", "PRESETS", "NOISE_TYPES",
+    "OFFSET_RULES", "TERMINATION_RULES", "noise_for_actions", "offset_for_env",
 ]  # fmt: skip
 
 NOISE_TYPES = ("epsilon", "gaussian", "ou")
-PRESETS = ("improved", "drex")
-#: The improved preset's noise type (epsilon-greedy where the actions are discrete).
-DEFAULT_NOISE = "ou"
+#: How the trained reward is shifted (``FitConfig.offset``; see :mod:`gym_drex.fit.offset`).
+OFFSET_RULES = ("absorbing", "floor", "lifted")
+#: The offset rules that read the rollouts' post-termination states.
+TERMINATION_RULES = ("absorbing", "lifted")
+
+
+@dataclass(frozen=True)
+class Method:
+    """The constants of one preset's method (see the module docstring).
+
+    Attributes:
+        name: the preset's name.
+        noise: the noise type when ``FitConfig.noise`` is None (epsilon-greedy
+            wherever the actions are not a Box, the only type defined there).
+        offset: the offset rule when ``FitConfig.offset`` is None; None: the raw
+            output, unshifted.
+        bc_hidden, bc_lr, bc_batch_size, bc_patience, bc_val_fraction: behaviour
+            cloning's MLP, Adam learning rate, minibatch, early-stopping patience (in
+            epochs) and the fraction of demo transitions held out to stop on.
+        max_noise: the highest noise level; levels run evenly from 0 to it.
+        fixed_horizon: rollouts run the whole horizon (``terminate_when_unhealthy``
+            off where the env has it, else padded with the last observation); False:
+            a rollout ends with its episode.
+        still_pose_level: the noise level the still pose ranks at (``still_pose``).
+        snippet_length: the length of the two snippets a pair compares.
+        noise_margin: the least noise-level difference between a pair's rollouts.
+        short_rollouts: what a rollout shorter than a snippet does: ``"drop"``
+            (left out) or ``"whole"`` (compared whole, as D-REX's released code does,
+            which gives pairs an episode-length signal). Only variable-horizon
+            rollouts are ever short, so only the drex preset reads it.
+        pairs_per_net: each ensemble net trains on its own pairs (D-REX's code).
+        gamma: the discount of a snippet's value (1.0: the plain sum).
+        eta: preference noise, ``P = eta/2 + (1-eta) sigmoid(x)`` (0: Bradley-Terry).
+        clip: the return difference ``x`` is clipped to ``[-clip, clip]`` (None: not).
+        ensemble_size: reward nets averaged.
+        reward_hidden: hidden layers of a reward net; ``()``: linear in the
+            standardised observation, then tanh.
+        normalize_input: standardise the reward net's input with the rollouts' stats.
+        output: the reward net's output activation, ``"tanh"`` or ``"linear"``.
+        reward_lr, reward_weight_decay, decay_biases: Adam's learning rate and weight
+            decay, and whether the decay reaches the biases.
+        reward_batch_size: pairs per reward-learning minibatch.
+        reward_patience, reward_min_delta: epochs without a validation-loss decrease
+            of at least ``reward_min_delta`` before reward learning stops.
+
+    Example:
+        >>> IMPROVED.reward_hidden, DREX.reward_hidden, DREX.ensemble_size
+        ((), (256, 256), 3)
+    """
+
+    name: str
+    noise: str
+    offset: str | None
+    bc_hidden: tuple[int, ...]
+    bc_lr: float
+    bc_batch_size: int
+    bc_patience: int
+    bc_val_fraction: float
+    max_noise: float
+    fixed_horizon: bool
+    still_pose_level: float
+    snippet_length: int
+    noise_margin: float
+    short_rollouts: Literal["drop", "whole"]
+    pairs_per_net: bool
+    gamma: float
+    eta: float
+    clip: float | None
+    ensemble_size: int
+    reward_hidden: tuple[int, ...]
+    normalize_input: bool
+    output: Literal["tanh", "linear"]
+    reward_lr: float
+    reward_weight_decay: float
+    decay_biases: bool
+    reward_batch_size: int
+    reward_patience: int
+    reward_min_delta: float
+
+
+#: The improved preset (the default): the source paper's recipe, discounted (0.99),
+#: noise-tolerant (eta 0.1), clipped (50) preferences on fixed-horizon rollouts, with
+#: three measured deviations (docs/): one linear tanh net (weight decay 0.1) instead
+#: of the paper's 2x256 MLP, which scored the demonstrator's own states above faster
+#: running; Ornstein-Uhlenbeck noise, since PPO on the epsilon-greedy reward held a
+#: pose; and the absorbing offset, since with +1 PPO on Hopper stood still.
+IMPROVED = Method(
+    name="improved", noise="ou", offset="absorbing",
+    bc_hidden=(256, 256), bc_lr=1e-3, bc_batch_size=256, bc_patience=10, bc_val_fraction=0.1,
+    max_noise=0.95, fixed_horizon=True, still_pose_level=0.8,
+    snippet_length=50, noise_margin=0.3, short_rollouts="drop",
+    pairs_per_net=False,
+    gamma=0.99, eta=0.1, clip=50.0, ensemble_size=1, reward_hidden=(), normalize_input=True,
+    output="tanh", reward_lr=1e-2, reward_weight_decay=0.1, decay_biases=True,
+    reward_batch_size=64, reward_patience=2, reward_min_delta=1e-3,
+)  # fmt: skip
+
+#: Baseline D-REX (Brown et al., CoRL 2019), kept for comparison: epsilon-greedy noise,
+#: undiscounted sums, plain Bradley-Terry, no clip, variable-horizon rollouts, an
+#: ensemble of 3 linear-output 2x256 MLPs without input standardisation, and the raw
+#: output. As in D-REX's released MuJoCo code, a rollout shorter than a snippet is
+#: compared whole, each net trains on its own pairs, and the L2 term (0.01 x the
+#: squared weights, added to the loss) is weight decay 0.02 on the weights only.
+DREX = dataclasses.replace(
+    IMPROVED, name="drex", noise="epsilon", offset=None, fixed_horizon=False,
+    short_rollouts="whole", pairs_per_net=True, gamma=1.0, eta=0.0, clip=None,
+    ensemble_size=3, reward_hidden=(256, 256), normalize_input=False, output="linear",
+    reward_lr=1e-4, reward_weight_decay=0.02, decay_biases=False,
+)  # fmt: skip
+
+METHODS = {m.name: m for m in (IMPROVED, DREX)}
+PRESETS = tuple(METHODS)
 
 
 def noise_for_actions(noise: str, box_actions: bool) -> str:
-    """The noise type a fit runs: the improved preset's OU noise becomes epsilon-greedy
-    where the actions are not a Box (the only type defined there); others are kept.
+    """The noise type a preset's default becomes: the improved preset's OU noise is
+    epsilon-greedy where the actions are not a Box (the only type defined there).
 
     Example:
         >>> noise_for_actions("ou", box_actions=False), noise_for_actions("ou", True)
         ('epsilon', 'ou')
     """
-    return "epsilon" if noise == DEFAULT_NOISE and not box_actions else noise
+    return "epsilon" if noise != "epsilon" and not box_actions else noise
 
 
-#: How the trained reward is shifted (``FitConfig.offset``).
-OFFSET_RULES = ("floor", "absorbing", "lifted")
-#: What a rollout shorter than a snippet does (``FitConfig.short_rollouts``).
-SHORT_ROLLOUTS = ("drop", "whole")
-#: The offset rules that read the rollouts' post-termination states.
-TERMINATION_RULES = ("absorbing", "lifted")
-#: Knobs added after results were recorded, with the value that reproduces what ran
-#: before they existed: a recorded config without the knob is compared as if it had it.
-#: The last three matter since the ``drex`` preset turned them on: a baseline fit
-#: recorded before they existed ran with them off.
-LEGACY_KNOBS: dict[str, Any] = {
-    "offset": "floor", "short_rollouts": "drop", "pairs_per_net": False, "decay_biases": True,
-}
-
-
-def with_legacy_knobs(recorded: dict[str, Any]) -> dict[str, Any]:
-    """A recorded FitConfig dict with the :data:`LEGACY_KNOBS` it lacks filled in at
-    their old values, so it describes what ran.
-
-    Example:
-        >>> with_legacy_knobs({"seed": 0, "offset": "absorbing"})["offset"]
-        'absorbing'
-        >>> with_legacy_knobs({"seed": 0})["short_rollouts"]
-        'drop'
-    """
-    return {**LEGACY_KNOBS, **recorded}
-
-
-def offset_for_env(offset: str, watches_termination: bool) -> str:
+def offset_for_env(offset: str | None, watches_termination: bool) -> str | None:
     """The offset rule a fit runs: ``"absorbing"`` and ``"lifted"`` need rollouts that
     run past the env's termination condition (fixed horizon on an env with a
     ``terminate_when_unhealthy`` option); elsewhere they are ``"floor"``.
@@ -76,381 +173,158 @@ def offset_for_env(offset: str, watches_termination: bool) -> str:
     return "floor" if offset in TERMINATION_RULES and not watches_termination else offset
 
 
-#: Seed step between the fits of ``FitConfig.n_fits``: grid seeds below it never share a fit.
-FIT_SEED_STRIDE = 1000
-
-
-def _f(default: Any, help: str, **kw: Any) -> Any:
-    return field(default=default, metadata={"help": help, **kw})
+_BUDGET = ("noise_levels", "rollouts_per_level", "eval_rollouts_per_level", "n_pairs",
+           "n_val_pairs", "bc_max_epochs", "reward_max_epochs")  # fmt: skip
 
 
 @dataclass(frozen=True)
 class FitConfig:
-    """Configuration of :func:`gym_drex.fit`. The defaults are the improved preset.
+    """What a user configures in :func:`gym_drex.fit`; the rest is ``method``.
 
-    Use :meth:`improved` (the default) or :meth:`drex` (baseline D-REX, Brown et al.
-    2019) and override single knobs with :func:`dataclasses.replace` or keyword
-    arguments to the preset.
+    Attributes:
+        preset: ``"improved"`` (the default) or ``"drex"`` (baseline D-REX); picks
+            :attr:`method`.
+        seed: seeds everything: behaviour cloning, rollouts, pairs, reward nets.
+        noise: ``"epsilon"`` (greedy), ``"gaussian"`` (action) or ``"ou"``
+            (Ornstein-Uhlenbeck); None: the preset's (improved: ou, or epsilon for
+            discrete actions; drex: epsilon).
+        horizon: rollout length in steps (the cap in variable-horizon rollouts).
+        offset: the constant added to the trained reward (:mod:`gym_drex.fit.offset`):
+            ``"absorbing"``, ``"floor"`` or ``"lifted"``; None: the preset's
+            (improved: absorbing, which is floor where no rollout passes a
+            termination; drex: none, the raw output).
+        still_pose: also rank the env's reset pose held still (zero actions) at noise
+            level 0.8: the prior that doing nothing is worse than the demonstrator.
+            Helps on Hopper, hurts on HalfCheetah (docs/).
+        use_action: the reward reads the action too, ``R(s', a)`` instead of ``R(s')``.
+        noise_levels, rollouts_per_level, eval_rollouts_per_level, n_pairs,
+            n_val_pairs, bc_max_epochs, reward_max_epochs: the budget: levels evenly
+            spaced from 0, rollouts per level (the last of each gives validation
+            pairs), held-out rollouts per level (the correlation report only),
+            training pairs, validation pairs (early stopping and the reported accuracy),
+            and the most epochs of each training.
 
     Example:
-        >>> FitConfig.drex().gamma, FitConfig.improved().gamma
-        (1.0, 0.99)
-        >>> FitConfig.improved(noise="gaussian", seed=3).noise
-        'gaussian'
-        >>> FitConfig(eta=1.5)
+        >>> FitConfig().method.gamma, FitConfig(preset="drex").method.gamma
+        (0.99, 1.0)
+        >>> FitConfig.drex(seed=3).seed, FitConfig().noise is None
+        (3, True)
+        >>> FitConfig(horizon=20)
         Traceback (most recent call last):
         ...
-        ValueError: `eta` should be in [0, 1). Received 1.5
+        ValueError: `horizon` should be at least the snippet length (50). Received 20
 
     Raises:
-        ValueError: when a knob is out of range; the message names it.
+        ValueError: when a field is out of range; the message names it.
     """
 
-    seed: int = _f(0, "Seed for everything: BC, rollouts, pair sampling, reward net.")
-    # -- 1. behaviour cloning
-    bc_hidden: tuple[int, ...] = _f((256, 256), "Hidden layer sizes of the BC policy MLP.")
-    bc_lr: float = _f(1e-3, "Adam learning rate of behaviour cloning.")
-    bc_batch_size: int = _f(256, "Minibatch size of behaviour cloning.")
-    bc_max_epochs: int = _f(200, "Maximum BC epochs (early stopping usually ends sooner).")
-    bc_patience: int = _f(10, "BC epochs without validation improvement before stopping.")
-    bc_val_fraction: float = _f(0.1, "Fraction of demo transitions held out for BC early stopping.")
-    # -- 2. noise injection and rollouts
-    noise: Literal["epsilon", "gaussian", "ou"] = _f(
-        DEFAULT_NOISE,
-        "Noise type: epsilon (greedy), gaussian (action) or ou (Ornstein-Uhlenbeck). "
-        "improved: ou, or epsilon for discrete actions (README, deviations); baseline: "
-        "epsilon, as in D-REX.",
-    )
-    noise_levels: int = _f(20, "Number of noise levels, evenly spaced in [0, max_noise].")
-    max_noise: float = _f(0.95, "Highest noise level (levels run from 0 to this, just under 1).")
-    rollouts_per_level: int = _f(
-        5, "Rollouts per noise level (the last of each level gives the validation pairs)."
-    )
-    eval_rollouts_per_level: int = _f(2, "Held-out rollouts per level, for the correlation report.")
-    horizon: int = _f(1000, "Rollout length in steps (the cap in variable-horizon mode).")
-    fixed_horizon: bool = _f(
-        True,
-        "Fixed-horizon rollouts: terminate_when_unhealthy=False where the env has it, else pad "
-        "with an absorbing last observation. False: episodes end on termination (baseline).",
-    )
-    # -- 3. automatic ranking
-    snippet_length: int = _f(50, "Length of the equal-length snippets compared in a pair.")
-    n_pairs: int = _f(6000, "Training pairs of snippets.")
-    n_val_pairs: int = _f(1000, "Held-out pairs for accuracy and early stopping.")
-    noise_margin: float = _f(
-        0.3, "Least noise-level difference between the two rollouts of a pair."
-    )
-    short_rollouts: Literal["drop", "whole"] = _f(
-        "drop",
-        "Rollouts shorter than snippet_length (falls within it, in variable-horizon mode): "
-        "drop leaves them out of the pairs; whole compares them whole, their sum over the "
-        "steps they have against a full snippet's, as D-REX's released code does (the "
-        "baseline preset). whole gives the pairs the episode-length signal that fixed "
-        "horizons remove.",
-    )
-    pairs_per_net: bool = _f(
-        False,
-        "With ensemble_size > 1, each net trains on its own n_pairs pairs, drawn in turn "
-        "(D-REX's released code draws a set per net; the baseline preset); False: all nets "
-        "see the same pairs. Validation pairs are shared either way.",
-    )
-    still_pose_level: float | None = _f(
-        None,
-        "Also rank the env's reset pose held still (zero actions) as rollouts_per_level "
-        "rollouts at this noise level: below every rollout at least noise_margin less noisy, "
-        "above every one that much noisier. The prior that doing nothing is worse than the "
-        "demonstrator's play, as D-REX's is that noise is (None: off; an experiment, see "
-        "benchmarks/RESULTS.md).",
-    )
-    # -- 4. reward learning
-    gamma: float = _f(0.99, "Discount of the snippet value (1.0: undiscounted sum, baseline).")
-    eta: float = _f(0.1, "Preference noise: P = eta/2 + (1-eta) sigmoid(x) (0: Bradley-Terry).")
-    clip: float | None = _f(50.0, "Clip of the return difference x to [-clip, clip] (None: none).")
-    ensemble_size: int = _f(1, "Number of reward nets averaged (baseline D-REX: 3).")
-    n_fits: int = _f(
-        1,
-        "Independent fits whose rewards are averaged. Fit k runs the whole pipeline (BC, "
-        "rollouts, pairs, reward net, offset) at seed + 1000 k, so fit 0 is the single fit "
-        "of `seed`; the exported reward is their mean. Each fit's ensemble_size nets see "
-        "the same pairs; these see other demonstrator clones and rollouts. Costs n_fits "
-        "times the time. An experiment: PPO did worse on 5-fit averages than on single "
-        "fits, on both HalfCheetah and Hopper (benchmarks/RESULTS.md, \"Averaging fits\").",
-    )
-    fit_tries: int = _f(
-        1,
-        "Fits tried, of which one is exported: try k is the whole single fit at seed + "
-        "1000 k (try 0 is `seed`'s), and the one whose reward pays least for holding the "
-        "env's reset pose, against the demos (report.json idle ratio, the lowest), is kept. "
-        "The ratio reads no true reward. Needs n_fits = 1; costs fit_tries times the fit. "
-        "An experiment (benchmarks/RESULTS.md, \"Hopper: trying fits\"): PPO stood on every "
-        "Hopper fit whose ratio was 0.867 or more.",
-    )
-    reward_hidden: tuple[int, ...] = _f(
-        (),
-        "Hidden layer sizes of the reward net; empty (\"\"): linear in the standardised "
-        "observation (improved: it extrapolates past the demonstrator, see README); "
-        "256,256: the baseline's MLP.",
-    )
-    normalize_input: bool = _f(True, "Standardise observations inside the reward net.")
-    output: Literal["tanh", "linear"] = _f("tanh", "Output activation of the reward net.")
-    nonnegative: bool = _f(
-        True,
-        "Shift the trained reward by a constant (offset says which). Preferences ignore "
-        "constants; PPO in envs that terminate does not: the constant sets what a step of "
-        "survival is worth against ending the episode.",
-    )
-    offset: Literal["floor", "absorbing", "lifted"] = _f(
-        "absorbing",
-        "The constant added with nonnegative. floor: the reward is >= 0 (tanh + 1; a linear "
-        "net minus its smallest value on the rollouts). absorbing "
-        "(improved): where the fixed-horizon rollouts ran past the env's termination "
-        "(terminate_when_unhealthy=False), the states after it score 0 on average, so "
-        "ending an episode is worth what the rollouts' fallen states were; floor where no "
-        "rollout passed one, or where the noisier half of the rollouts would then score "
-        "below 0 before terminating (ending would pay; warned). lifted: the absorbing "
-        "constant, raised where that guard fires just until the noisier half scores 0.05 "
-        "std above 0, then lifted until the reset pose held and the zero-action rollout "
-        "score that margin too, never above the floor (a candidate for the preset; "
-        "benchmarks/RESULTS.md). Preferences cannot see the constant; a terminating "
-        "env's PPO can (README).",
-    )
-    use_action: bool = _f(False, "Reward depends on the action too: R(s', a) instead of R(s').")
-    reward_lr: float = _f(1e-2, "Adam learning rate of the reward net (baseline: 1e-4).")
-    reward_weight_decay: float = _f(
-        0.1,
-        "Adam weight decay (L2) of the reward net (baseline: 0.02, on the weights only). "
-        "0.1 keeps the linear net's tanh out of saturation, so better play still scores "
-        "higher (README).",
-    )
-    decay_biases: bool = _f(
-        True,
-        "Apply reward_weight_decay to the biases too. D-REX's L2 term (0.01 x the squared "
-        "weights, added to the loss) is reward_weight_decay=0.02 with decay_biases=False "
-        "(the baseline preset).",
-    )
-    reward_batch_size: int = _f(64, "Pairs per reward-learning minibatch.")
-    reward_max_epochs: int = _f(20, "Maximum reward-learning epochs over the training pairs.")
-    reward_patience: int = _f(2, "Epochs without validation-loss improvement before stopping.")
-    reward_min_delta: float = _f(
-        1e-3, "Validation-loss decrease that counts as an improvement (early stopping)."
-    )
-    # -- misc
-    n_envs: int = _f(
-        0,
-        "Envs stepped together in a rollout batch (0: all rollouts at once). Part of what "
-        "a fit reproduces: the cloned policy runs on the batch, and another batch size can "
-        "round its actions differently.",
-    )
-    torch_threads: int = _f(1, "torch threads during the fit (1 keeps runs reproducible).")
+    preset: Literal["improved", "drex"] = "improved"
+    seed: int = 0
+    noise: Literal["epsilon", "gaussian", "ou"] | None = None
+    horizon: int = 1000
+    offset: Literal["absorbing", "floor", "lifted"] | None = None
+    still_pose: bool = False
+    use_action: bool = False
+    noise_levels: int = 20
+    rollouts_per_level: int = 5
+    eval_rollouts_per_level: int = 2
+    n_pairs: int = 6000
+    n_val_pairs: int = 1000
+    bc_max_epochs: int = 200
+    reward_max_epochs: int = 20
 
     def __post_init__(self) -> None:
         def check(ok: bool, name: str, want: str) -> None:
             if not ok:
                 raise ValueError(f"`{name}` should be {want}. Received {getattr(self, name)!r}")
 
-        int_fields = (
-            "seed", "noise_levels", "rollouts_per_level", "eval_rollouts_per_level", "horizon",
-            "snippet_length", "n_pairs", "n_val_pairs", "ensemble_size", "n_fits", "fit_tries",
-            "reward_batch_size", "reward_max_epochs", "reward_patience", "bc_batch_size",
-            "bc_max_epochs", "bc_patience", "n_envs", "torch_threads",
-        )  # fmt: skip
-        for name in int_fields:
+        if self.preset not in PRESETS:
+            close = difflib.get_close_matches(str(self.preset), PRESETS, n=1)
+            hint = f". Did you mean {close[0]!r}?" if close else ""
+            raise ValueError(f"`preset` should be one of {PRESETS}. Received {self.preset!r}"
+                             f"{hint}")  # fmt: skip
+        for name in ("seed", "horizon", *_BUDGET):
             v = getattr(self, name)
             check(isinstance(v, int) and not isinstance(v, bool), name, "an integer")
-        for name in ("fixed_horizon", "normalize_input", "nonnegative", "use_action",
-                     "pairs_per_net", "decay_biases"):
+        for name in ("still_pose", "use_action"):
             check(isinstance(getattr(self, name), bool), name, "True or False")
-        float_fields = (
-            "bc_lr", "bc_val_fraction", "max_noise", "noise_margin", "gamma", "eta",
-            "reward_lr", "reward_weight_decay", "reward_min_delta",
-        )  # fmt: skip
-        for name in float_fields + ("clip", "still_pose_level"):
-            v = getattr(self, name)
-            if v is None and name in ("clip", "still_pose_level"):
-                continue
-            check(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v),
-                  name, "a finite number")  # fmt: skip
-        check(self.bc_lr > 0, "bc_lr", "positive")
-        check(self.reward_lr > 0, "reward_lr", "positive")
-        check(self.reward_weight_decay >= 0, "reward_weight_decay", ">= 0")
+        check(self.noise is None or self.noise in NOISE_TYPES, "noise",
+              f"one of {NOISE_TYPES} or None (the preset's)")  # fmt: skip
+        check(self.offset is None or self.offset in OFFSET_RULES, "offset",
+              f"one of {OFFSET_RULES} or None (the preset's)")  # fmt: skip
         check(self.seed >= 0, "seed", "a non-negative integer")
-        check(self.bc_patience >= 1, "bc_patience", "at least 1")
-        check(self.reward_patience >= 1, "reward_patience", "at least 1")
-        check(self.reward_min_delta >= 0, "reward_min_delta", ">= 0")
-        check(self.noise in NOISE_TYPES, "noise", f"one of {NOISE_TYPES}")
-        check(self.output in ("tanh", "linear"), "output", "'tanh' or 'linear'")
-        check(self.offset in OFFSET_RULES, "offset", f"one of {OFFSET_RULES}")
-        check(self.short_rollouts in SHORT_ROLLOUTS, "short_rollouts",
-              " or ".join(map(repr, SHORT_ROLLOUTS)))
-        check(0 <= self.eta < 1, "eta", "in [0, 1)")
-        check(0 < self.gamma <= 1, "gamma", "in (0, 1]")
-        check(self.clip is None or self.clip > 0, "clip", "positive or None")
-        check(0 <= self.max_noise < 1, "max_noise", "in [0, 1)")
-        check(0 < self.noise_margin < 1, "noise_margin", "in (0, 1)")
-        check(0 < self.bc_val_fraction < 1, "bc_val_fraction", "in (0, 1)")
-        for name in (
-            "noise_levels", "rollouts_per_level", "horizon", "snippet_length", "n_pairs",
-            "n_val_pairs", "ensemble_size", "n_fits", "fit_tries", "reward_batch_size",
-            "reward_max_epochs", "bc_batch_size", "bc_max_epochs", "torch_threads",
-        ):  # fmt: skip
-            check(getattr(self, name) >= 1, name, "a positive integer")
+        check(self.horizon >= self.method.snippet_length, "horizon",
+              f"at least the snippet length ({self.method.snippet_length})")  # fmt: skip
         check(self.noise_levels >= 2, "noise_levels", "at least 2")
         check(self.eval_rollouts_per_level >= 0, "eval_rollouts_per_level", ">= 0")
-        check(self.n_envs >= 0, "n_envs", ">= 0")
-        check(self.snippet_length <= self.horizon, "snippet_length", f"<= horizon ({self.horizon})")
-        check(
-            self.noise_margin < self.max_noise,
-            "noise_margin",
-            f"smaller than max_noise ({self.max_noise}) so that pairs exist",
-        )
-        check(
-            self.still_pose_level is None
-            or (not isinstance(self.still_pose_level, bool)
-                and self.noise_margin <= self.still_pose_level <= 1),
-            "still_pose_level",
-            f"None or in [noise_margin ({self.noise_margin}), 1], so that some rollouts rank "
-            "above it",
-        )  # fmt: skip
-        check(self.fit_tries == 1 or self.n_fits == 1, "fit_tries",
-              f"1 when n_fits > 1 (n_fits is {self.n_fits}): tries keep one fit, n_fits "
-              "averages several")  # fmt: skip
-        check(all(h >= 1 for h in self.reward_hidden), "reward_hidden", "positive sizes")
-        check(all(h >= 1 for h in self.bc_hidden), "bc_hidden", "positive sizes")
-
-    # The presets are the two columns of the README's presets table.
-    @classmethod
-    def improved(cls, **overrides: Any) -> FitConfig:
-        """The source paper's improved recipe (the default).
-
-        Discounted (gamma 0.99), noise-tolerant (eta 0.1), clipped (50) preferences;
-        fixed-horizon rollouts; one normalised tanh reward net. Three deviations, all
-        measured (README, "Deviations"): the net has no hidden layer
-        (``tanh(w . standardise(s') + b) + c``, weight decay 0.1), because the paper's
-        2x256 MLP scored the demonstrator's own states above faster running and above
-        running backwards; the noise is Ornstein-Uhlenbeck, because PPO on the
-        epsilon-greedy reward held a fixed pose instead of running; and where the
-        rollouts run past a termination, ``c`` makes the states after it score 0
-        (``offset="absorbing"``, unless that would make ending an episode pay), because
-        with ``c = 1`` PPO on Hopper stood still.
-
-        Example:
-            >>> FitConfig.improved().ensemble_size
-            1
-        """
-        return cls(**overrides)
+        for name in ("rollouts_per_level", "n_pairs", "n_val_pairs", "bc_max_epochs",
+                     "reward_max_epochs"):  # fmt: skip
+            check(getattr(self, name) >= 1, name, "a positive integer")
 
     @classmethod
-    def drex(cls, **overrides: Any) -> FitConfig:
-        """Baseline D-REX (Brown et al., CoRL 2019), kept for comparison.
-
-        Epsilon-greedy noise, undiscounted sums, eta 0 (plain Bradley-Terry), no clip,
-        variable-horizon rollouts, an ensemble of 3 linear-output 2x256 MLPs without
-        input normalisation, and the raw (unshifted) output. Three details follow D-REX's
-        released MuJoCo code: a rollout shorter than a snippet is compared whole
-        (``short_rollouts="whole"``), each net trains on its own pairs
-        (``pairs_per_net``), and the L2 term is on the weights only, 0.01 x their squares
-        added to the loss (``reward_weight_decay=0.02``, ``decay_biases=False``). The
-        preset had them off before (``short_rollouts="drop"``, ``pairs_per_net=False``,
-        ``reward_weight_decay=1e-4``, ``decay_biases=True``): pass those to rerun the
-        earlier baseline (benchmarks/RESULTS.md, "A baseline closer to D-REX's released
-        code").
+    def improved(cls, **fields: Any) -> FitConfig:
+        """``FitConfig(preset="improved", ...)``, the default (see :data:`IMPROVED`).
 
         Example:
-            >>> c = FitConfig.drex()
-            >>> (c.noise, c.eta, c.clip, c.fixed_horizon, c.ensemble_size, c.output)
-            ('epsilon', 0.0, None, False, 3, 'linear')
-            >>> (c.short_rollouts, c.pairs_per_net, c.reward_weight_decay, c.decay_biases)
-            ('whole', True, 0.02, False)
+            >>> FitConfig.improved() == FitConfig()
+            True
         """
-        base = dict(
-            noise="epsilon", gamma=1.0, eta=0.0, clip=None, fixed_horizon=False,
-            ensemble_size=3, normalize_input=False, output="linear", nonnegative=False,
-            offset="floor", short_rollouts="whole", pairs_per_net=True,
-            reward_hidden=(256, 256), reward_lr=1e-4, reward_weight_decay=0.02,
-            decay_biases=False,
-        )  # fmt: skip
-        base.update(overrides)
-        return cls(**base)
+        return cls(preset="improved", **fields)
 
     @classmethod
-    def preset(cls, name: str, **overrides: Any) -> FitConfig:
-        """A preset by name: ``"improved"`` or ``"drex"``.
+    def drex(cls, **fields: Any) -> FitConfig:
+        """``FitConfig(preset="drex", ...)``: baseline D-REX (see :data:`DREX`).
 
         Example:
-            >>> FitConfig.preset("drex").eta
-            0.0
+            >>> FitConfig.drex().method.ensemble_size
+            3
         """
-        if name not in PRESETS:
-            import difflib
+        return cls(preset="drex", **fields)
 
-            close = difflib.get_close_matches(name, PRESETS, n=1)
-            hint = f" Did you mean {close[0]!r}?" if close else ""
-            raise ValueError(f"`preset` should be one of {PRESETS}. Received {name!r}.{hint}")
-        return getattr(cls, name)(**overrides)
+    @property
+    def method(self) -> Method:
+        """The preset's constants (:data:`IMPROVED` or :data:`DREX`).
+
+        Example:
+            >>> FitConfig(preset="drex").method is DREX
+            True
+        """
+        return METHODS[self.preset]
+
+    @property
+    def levels(self) -> list[float]:
+        """The noise levels, evenly spaced from 0 to the method's ``max_noise``.
+
+        Example:
+            >>> FitConfig(noise_levels=3).levels
+            [0.0, 0.475, 0.95]
+        """
+        n, top = self.noise_levels, self.method.max_noise
+        return [round(top * i / (n - 1), 10) for i in range(n)]
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-friendly dict of every field (tuples become lists).
+        """JSON-friendly dict of every field (what card.json records as ``fit_config``).
 
         Example:
-            >>> FitConfig.drex().to_dict()["reward_hidden"]
-            [256, 256]
+            >>> FitConfig(seed=2).to_dict()["seed"]
+            2
         """
-        return {
-            k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
-        }
+        return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FitConfig:
-        """Inverse of :meth:`to_dict`; unknown keys are an error. A knob of
-        :data:`LEGACY_KNOBS` that ``d`` lacks (a config recorded before the knob
-        existed) takes its old value, so the dict still describes what ran.
+        """Inverse of :meth:`to_dict`; an unknown key is an error that names it.
 
         Example:
             >>> FitConfig.from_dict(FitConfig.drex().to_dict()) == FitConfig.drex()
             True
-            >>> old = FitConfig.improved().to_dict(); del old["offset"]
-            >>> FitConfig.from_dict(old).offset
-            'floor'
+            >>> FitConfig.from_dict({"gama": 0.9})
+            Traceback (most recent call last):
+            ...
+            ValueError: unknown FitConfig field(s) ['gama']; known: ['bc_max_epochs', ...]
         """
-        names = {f.name: f for f in dataclasses.fields(cls)}
+        names = sorted(f.name for f in dataclasses.fields(cls))
         unknown = sorted(set(d) - set(names))
         if unknown:
-            raise ValueError(f"unknown FitConfig field(s) {unknown}; known: {sorted(names)}")
-        kw = {k: tuple(v) if isinstance(v, list) else v for k, v in with_legacy_knobs(d).items()}
-        return cls(**kw)
-
-    @property
-    def fit_seeds(self) -> list[int]:
-        """The seeds of the :attr:`n_fits` fits whose rewards are averaged: ``seed``,
-        then steps of :data:`FIT_SEED_STRIDE`.
-
-        Example:
-            >>> FitConfig(seed=3, n_fits=3).fit_seeds
-            [3, 1003, 2003]
-        """
-        return self._strided_seeds(self.n_fits)
-
-    @property
-    def try_seeds(self) -> list[int]:
-        """The seeds of the :attr:`fit_tries` fits tried: ``seed``, then steps of
-        :data:`FIT_SEED_STRIDE` (the seeds :attr:`fit_seeds` would average).
-
-        Example:
-            >>> FitConfig(seed=3, fit_tries=3).try_seeds
-            [3, 1003, 2003]
-        """
-        return self._strided_seeds(self.fit_tries)
-
-    def _strided_seeds(self, n: int) -> list[int]:
-        return [self.seed + FIT_SEED_STRIDE * k for k in range(n)]
-
-    @property
-    def levels(self) -> list[float]:
-        """The noise levels, evenly spaced from 0 to ``max_noise``.
-
-        Example:
-            >>> FitConfig(noise_levels=3, max_noise=0.9).levels
-            [0.0, 0.45, 0.9]
-        """
-        n = self.noise_levels
-        return [round(self.max_noise * i / (n - 1), 10) for i in range(n)]
+            raise ValueError(f"unknown FitConfig field(s) {unknown}; known: {names}")
+        return cls(**d)

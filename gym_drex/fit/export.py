@@ -1,4 +1,4 @@
-"""Stage 5: the learned reward as a self-describing ONNX graph.
+"""After the stages: the learned reward as a self-describing ONNX graph.
 
 The graph is written node by node from the trained weights instead of through
 ``torch.onnx.export``: an MLP is a handful of Gemm/Relu nodes, the result has no
@@ -21,12 +21,37 @@ import torch
 from onnx import TensorProto, helper, numpy_helper
 
 from gym_drex._format import FORMAT_VERSION, META_KEYS, atomic_write
+from gym_drex.fit.preferences import SnippetBank
 from gym_drex.fit.reward_net import RewardEnsemble
 
-__all__ = ["to_onnx", "check_parity", "save_onnx", "OPSET"]
+__all__ = ["export_reward", "to_onnx", "check_parity", "save_onnx", "OPSET"]
 
 OPSET = 17
 IR_VERSION = 8  # readable by onnxruntime >= 1.14
+
+
+def export_reward(
+    reward: RewardEnsemble, bank: SnippetBank, metadata: dict[str, Any]
+) -> tuple[onnx.ModelProto, float]:
+    """The fit's export: ``reward`` as ONNX with ``metadata``, checked against torch on
+    about 20,000 values of the bank's steps (every k-th row); returns the graph and
+    the largest difference seen.
+
+    Example:
+        >>> from gym_drex.fit.reward_net import RewardNet
+        >>> from gym_drex.fit.rollouts import Rollout
+        >>> bank = SnippetBank([Rollout(np.ones((6, 3), np.float32), np.zeros((5, 1)),
+        ...                             np.zeros(5), 0.0, 5)])
+        >>> proto, diff = export_reward(RewardEnsemble([RewardNet(3, hidden=(4,),
+        ...                             output="tanh")]), bank, {})
+        >>> diff < 1e-5
+        True
+    """
+    proto = to_onnx(reward, metadata)
+    every = max(1, bank.obs.size // 20000)
+    obs = bank.obs.reshape(-1, bank.obs.shape[-1])[::every]
+    act = None if bank.acts is None else bank.acts.reshape(-1, bank.acts.shape[-1])[::every]
+    return proto, check_parity(reward, proto, obs, act)
 
 
 def to_onnx(
@@ -41,7 +66,7 @@ def to_onnx(
 
     Example:
         >>> from gym_drex.fit.reward_net import RewardNet
-        >>> m = RewardEnsemble([RewardNet(3, hidden=(4,))])
+        >>> m = RewardEnsemble([RewardNet(3, hidden=(4,), output="tanh")])
         >>> proto = to_onnx(m, {"env_id": "Pendulum-v1"})
         >>> [i.name for i in proto.graph.input], [o.name for o in proto.graph.output]
         (['obs'], ['reward'])
@@ -123,7 +148,7 @@ def check_parity(
 
     Example:
         >>> from gym_drex.fit.reward_net import RewardNet
-        >>> m = RewardEnsemble([RewardNet(3, hidden=(4,))])
+        >>> m = RewardEnsemble([RewardNet(3, hidden=(4,), output="tanh")])
         >>> check_parity(m, to_onnx(m, {}), np.ones((5, 3), np.float32)) < 1e-5
         True
 
@@ -159,7 +184,8 @@ def save_onnx(proto: onnx.ModelProto, path: str | Path) -> str:
         >>> import tempfile, pathlib
         >>> from gym_drex.fit.reward_net import RewardNet
         >>> p = pathlib.Path(tempfile.mkdtemp()) / "model.onnx"
-        >>> len(save_onnx(to_onnx(RewardEnsemble([RewardNet(2, hidden=(3,))]), {}), p))
+        >>> net = RewardEnsemble([RewardNet(2, hidden=(3,), output="tanh")])
+        >>> len(save_onnx(to_onnx(net, {}), p))
         64
     """
     data = proto.SerializeToString()

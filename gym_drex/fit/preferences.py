@@ -1,5 +1,13 @@
 """Stage 3 of D-REX: automatically ranked snippet pairs, and the preference loss.
 
+:func:`rank_pairs` is the stage. D-REX's ranking needs no labels: of two rollouts
+whose noise levels differ by at least ``Method.noise_margin``, the less noisy one is
+taken as better. A pair compares two equal-length snippets (``Method.snippet_length``
+steps) of two such rollouts, from uniform start steps, so the reward is learned from
+behaviour and not from episode length. Validation pairs come only from rollouts no
+training pair uses (the last rollout of each level), so early stopping and the
+reported accuracy are out of sample.
+
 Pairs are stored as indices (rollout, start) and gathered per minibatch, so memory
 does not grow with ``n_pairs * snippet_length * obs_dim``.
 """
@@ -7,15 +15,21 @@ does not grow with ``n_pairs * snippet_length * obs_dim``.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from gym_drex.fit.config import SHORT_ROLLOUTS
+from gym_drex.fit.checks import FitWarning
+from gym_drex.fit.config import FitConfig
 from gym_drex.fit.rollouts import Rollout
 
-__all__ = ["Pairs", "sample_pairs", "discounted_sum", "preference_loss", "SnippetBank"]
+__all__ = ["Pairs", "rank_pairs", "sample_pairs", "discounted_sum", "preference_loss",
+           "SnippetBank"]  # fmt: skip
+
+#: What a rollout shorter than a snippet does (``Method.short_rollouts``).
+SHORT_ROLLOUTS = ("drop", "whole")
 
 
 def _flat_actions(act_space, acts: np.ndarray) -> np.ndarray:
@@ -37,9 +51,7 @@ class SnippetBank:
         [[[4.0, 5.0], [6.0, 7.0]]]
     """
 
-    def __init__(
-        self, rollouts: list[Rollout], use_action: bool = False, act_space=None
-    ) -> None:
+    def __init__(self, rollouts: list[Rollout], use_action: bool = False, act_space=None) -> None:
         # Usable steps: the whole (possibly padded) horizon in fixed-horizon mode, the
         # real episode otherwise; both equal len(acts).
         self.lengths = np.array([len(r.acts) for r in rollouts], np.int64)
@@ -110,7 +122,13 @@ class Pairs:
         return len(self.ri)
 
     def subset(self, idx: np.ndarray) -> Pairs:
-        """The pairs at ``idx`` (see the class example)."""
+        """The pairs at ``idx``.
+
+        Example:
+            >>> p = Pairs(np.array([0, 1]), np.array([0, 3]), np.array([2, 2]), np.array([5, 1]))
+            >>> p.subset(np.array([1])).sj.tolist()
+            [1]
+        """
         return Pairs(self.ri[idx], self.si[idx], self.rj[idx], self.sj[idx])
 
     @classmethod
@@ -136,7 +154,7 @@ def sample_pairs(
     snippet_length: int,
     margin: float,
     rng: np.random.Generator,
-    short: str = "drop",
+    short: str,
 ) -> Pairs:
     """Draw ``n_pairs`` equal-length snippet pairs from rollouts whose levels differ by
     at least ``margin``; the lower-noise snippet is labelled preferred (index ``i``).
@@ -149,7 +167,7 @@ def sample_pairs(
     Example:
         >>> p = sample_pairs(np.array([0.0, 0.5, 0.9]), np.array([100, 100, 100]),
         ...                  n_pairs=4, snippet_length=10, margin=0.3,
-        ...                  rng=np.random.default_rng(0))
+        ...                  rng=np.random.default_rng(0), short="drop")
         >>> len(p), bool(np.all(np.array([0.0, 0.5, 0.9])[p.ri] < np.array([0.0, 0.5, 0.9])[p.rj]))
         (4, True)
 
@@ -157,8 +175,9 @@ def sample_pairs(
         ValueError: when no two usable rollouts are ``margin`` apart.
     """
     if short not in SHORT_ROLLOUTS:
-        raise ValueError(f"`short` should be {' or '.join(map(repr, SHORT_ROLLOUTS))}. "
-                         f"Received {short!r}")
+        raise ValueError(
+            f"`short` should be {' or '.join(map(repr, SHORT_ROLLOUTS))}. Received {short!r}"
+        )
     levels = np.asarray(levels, np.float64)
     lengths = np.asarray(lengths)
     usable = np.flatnonzero(lengths >= (snippet_length if short == "drop" else 1))
@@ -181,6 +200,59 @@ def sample_pairs(
     return Pairs(ri, si, rj, sj)
 
 
+def rank_pairs(bank: SnippetBank, config: FitConfig) -> tuple[Pairs | list[Pairs], Pairs]:
+    """Stage 3: ``config.n_pairs`` training and ``config.n_val_pairs`` validation pairs
+    of the bank's rollouts, the less noisy snippet preferred, drawn with
+    ``config.seed``. With the method's ``pairs_per_net`` and an ensemble, the training
+    pairs are a list of one set per net (net 0's is the shared draw).
+
+    The bank's rows are ``rollouts_per_level`` rollouts per level (the still pose's
+    last); the last of each group of that size gives validation pairs only.
+
+    Example:
+        >>> rs = [Rollout(np.zeros((61, 2), np.float32), np.zeros((60, 1)), np.zeros(60),
+        ...               lv, 60) for lv in (0.0, 0.0, 0.95, 0.95)]
+        >>> cfg = FitConfig(noise_levels=2, rollouts_per_level=2, horizon=60, n_pairs=8,
+        ...                 n_val_pairs=4)
+        >>> train, val = rank_pairs(SnippetBank(rs), cfg)
+        >>> rows = lambda p: sorted({*p.ri.tolist(), *p.rj.tolist()})
+        >>> rows(train), rows(val)
+        ([0, 2], [1, 3])
+    """
+    m = config.method
+    rng = np.random.default_rng([config.seed, 2])
+    kw = dict(snippet_length=m.snippet_length, margin=m.noise_margin, rng=rng,
+              short=m.short_rollouts)  # fmt: skip
+    is_val = _validation_rollouts(len(bank.lengths), config.rollouts_per_level)
+    lengths_tr = np.where(is_val, 0, bank.lengths)
+    lengths_va = np.where(is_val, bank.lengths, 0)
+    train = sample_pairs(bank.levels, lengths_tr, n_pairs=config.n_pairs, **kw)
+    val = sample_pairs(bank.levels, lengths_va, n_pairs=config.n_val_pairs, **kw)
+    if m.pairs_per_net and m.ensemble_size > 1:  # net 0 keeps the shared set
+        return [train] + [sample_pairs(bank.levels, lengths_tr, n_pairs=config.n_pairs, **kw)
+                          for _ in range(m.ensemble_size - 1)], val  # fmt: skip
+    return train, val
+
+
+def _validation_rollouts(n: int, per_level: int) -> np.ndarray:
+    """Mask of the rollouts kept for validation pairs: the last of each level.
+
+    With a single rollout per level there is nothing to hold out, and validation
+    pairs share rollouts with training pairs (a warning says so).
+    """
+    mask = np.zeros(n, bool)
+    if per_level >= 2:
+        mask[per_level - 1 :: per_level] = True
+    else:
+        warnings.warn(
+            "`rollouts_per_level` is 1, so validation pairs share rollouts with training "
+            "pairs; use 2 or more for out-of-sample validation",
+            FitWarning,
+            stacklevel=3,
+        )
+    return mask
+
+
 def discounted_sum(rewards: torch.Tensor, gamma: float) -> torch.Tensor:
     """``sum_t gamma^t r_t`` over the last axis.
 
@@ -195,7 +267,7 @@ def discounted_sum(rewards: torch.Tensor, gamma: float) -> torch.Tensor:
 
 
 def preference_loss(
-    value_i: torch.Tensor, value_j: torch.Tensor, *, eta: float = 0.0, clip: float | None = None
+    value_i: torch.Tensor, value_j: torch.Tensor, *, eta: float, clip: float | None
 ) -> torch.Tensor:
     """Noise-tolerant, clipped Bradley-Terry loss for pairs where ``i`` is preferred.
 
@@ -224,9 +296,10 @@ def preference_loss(
 
     Example:
         >>> vi, vj = torch.tensor([2.0]), torch.tensor([0.0])
-        >>> round(preference_loss(vi, vj).item(), 6)  # -log sigmoid(2)
+        >>> round(preference_loss(vi, vj, eta=0.0, clip=None).item(), 6)  # -log sigmoid(2)
         0.126928
-        >>> round(preference_loss(vi, vj, eta=0.1).item(), 6)  # -log(.05 + .9 sigmoid(2))
+        >>> # -log(0.05 + 0.9 sigmoid(2)):
+        >>> round(preference_loss(vi, vj, eta=0.1, clip=None).item(), 6)
         0.171124
 
     Raises:

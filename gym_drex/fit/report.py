@@ -1,8 +1,10 @@
-"""Stage 6: how good is the learned reward? Metrics and the paper's Figures 1-2.
+"""After the stages: how good is the learned reward? Metrics and the paper's Figures 1-2.
 
 The true reward appears here and only here (and in :mod:`gym_drex.fit.rollouts`,
 which records it): it is compared with the learned reward on held-out rollouts,
-never fed back into learning.
+never fed back into learning. :func:`idle_scores`, what a reward pays for doing
+nothing, reads no true reward; the fit warns when it is at least the demos' score
+(:mod:`gym_drex.fit.checks`).
 """
 
 from __future__ import annotations

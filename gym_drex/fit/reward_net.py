@@ -1,10 +1,15 @@
 """Stage 4 of D-REX: the reward net and its training on snippet pairs.
 
+:func:`train_reward` is the stage (the offset that ends it is :mod:`gym_drex.fit.offset`).
 One class, :class:`RewardNet`: an MLP ``R(s'[, a])`` with optional input
-standardisation (fixed statistics of the rollout observations) and a ``tanh`` or
-linear output. The baseline's ensemble is :class:`RewardEnsemble`, a list of them
-averaged in one place; each member has its own loss, so training the list jointly
-is the same as training the members one by one on the same minibatches.
+standardisation (fixed statistics of the rollout observations, never of rewards) and
+a ``tanh`` or linear output. The improved preset's net has no hidden layer, so the
+reward is ``tanh(w . standardise(s') + b)``: the paper's 2x256 MLP scored the
+demonstrator's own states above faster running, while a linear net extrapolates past
+the demonstrator (docs/). The baseline's ensemble is :class:`RewardEnsemble`, a list
+of nets averaged in one place; each member has its own loss, so training the list
+jointly is the same as training the members one by one on the same minibatches.
+Training keeps the epoch of the lowest validation loss.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import torch
 from torch import nn
 
 from gym_drex.fit.bc import input_stats, mlp
+from gym_drex.fit.config import FitConfig, Method
 from gym_drex.fit.preferences import Pairs, SnippetBank, discounted_sum, preference_loss
 
 __all__ = ["RewardNet", "RewardEnsemble", "RewardTrainResult", "train_reward"]
@@ -40,8 +46,8 @@ class RewardNet(nn.Module):
         obs_dim: int,
         act_dim: int = 0,
         *,
-        hidden: tuple[int, ...] = (256, 256),
-        output: str = "tanh",
+        hidden: tuple[int, ...],
+        output: str,
         mean: np.ndarray | None = None,
         std: np.ndarray | None = None,
     ) -> None:
@@ -58,7 +64,8 @@ class RewardNet(nn.Module):
         """Rewards of shape ``obs.shape[:-1]``.
 
         Example:
-            >>> RewardNet(2, 1, hidden=(4,))(torch.zeros(3, 2), torch.zeros(3, 1)).shape
+            >>> net = RewardNet(2, 1, hidden=(4,), output="tanh")
+            >>> net(torch.zeros(3, 2), torch.zeros(3, 1)).shape
             torch.Size([3])
         """
         x = obs if act is None else torch.cat([obs, act], -1)
@@ -78,19 +85,25 @@ class RewardEnsemble(nn.Module):
     def __init__(self, nets: list[RewardNet], offset: float = 0.0) -> None:
         super().__init__()
         self.nets = nn.ModuleList(nets)
-        # A constant added after training (see FitConfig.nonnegative); preferences
+        # A constant added after training (gym_drex.fit.offset); preferences
         # between equal-length snippets do not depend on it.
         self.register_buffer("offset", torch.tensor(float(offset)))
 
     def members(self, obs: torch.Tensor, act: torch.Tensor | None = None) -> torch.Tensor:
-        """Each member's rewards, stacked on a new first axis (see the class example)."""
+        """Each member's rewards, stacked on a new first axis.
+
+        Example:
+            >>> e = RewardEnsemble([RewardNet(2, hidden=(), output="tanh") for _ in range(2)])
+            >>> e.members(torch.zeros(5, 2)).shape
+            torch.Size([2, 5])
+        """
         return torch.stack([n(obs, act) for n in self.nets])
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor | None = None) -> torch.Tensor:
         """The ensemble reward: the average of the members, plus the offset.
 
         Example:
-            >>> e = RewardEnsemble([RewardNet(2, hidden=(4,))], offset=1.0)
+            >>> e = RewardEnsemble([RewardNet(2, hidden=(4,), output="tanh")], offset=1.0)
             >>> bool(torch.all(e(torch.zeros(5, 2)) >= 0))  # tanh + 1
             True
         """
@@ -105,8 +118,8 @@ class RewardTrainResult:
     early stopping kept.
 
     Example:
-        >>> r = RewardTrainResult(RewardEnsemble([RewardNet(2, hidden=(4,))]), 0.9, 0.8,
-        ...                       0.4, 3, [])
+        >>> net = RewardEnsemble([RewardNet(2, hidden=(4,), output="tanh")])
+        >>> r = RewardTrainResult(net, 0.9, 0.8, 0.4, 3, [])
         >>> r.val_accuracy, r.epochs
         (0.8, 3)
     """
@@ -142,14 +155,17 @@ def _pair_values(model: RewardEnsemble, bank: SnippetBank, pairs: Pairs, length:
     return out[0], out[1]
 
 
-def _evaluate(model, bank, pairs, length, gamma, eta, clip, batch=1024):
+def _evaluate(model: RewardEnsemble, bank: SnippetBank, pairs: Pairs, m: Method,
+              batch: int = 1024) -> tuple[float, float]:  # fmt: skip
+    """The members' summed preference loss (mean over pairs) and the ensemble's
+    accuracy on ``pairs``, in batches of ``batch`` pairs."""
     losses, correct = [], []
     with torch.no_grad():
         for s in range(0, len(pairs), batch):
             sub = pairs.subset(np.arange(s, min(s + batch, len(pairs))))
-            vi, vj = _pair_values(model, bank, sub, length, gamma)
+            vi, vj = _pair_values(model, bank, sub, m.snippet_length, m.gamma)
             losses.append(
-                sum(preference_loss(vi[m], vj[m], eta=eta, clip=clip) for m in range(len(vi)))
+                sum(preference_loss(vi[k], vj[k], eta=m.eta, clip=m.clip) for k in range(len(vi)))
                 .item() * len(sub)
             )  # fmt: skip
             correct.append((vi.mean(0) > vj.mean(0)).numpy())
@@ -160,120 +176,124 @@ def train_reward(
     bank: SnippetBank,
     train_pairs: Pairs | list[Pairs],
     val_pairs: Pairs,
+    config: FitConfig,
     *,
-    snippet_length: int,
-    ensemble_size: int = 1,
-    hidden: tuple[int, ...] = (256, 256),
-    output: str = "tanh",
-    normalize_input: bool = True,
-    gamma: float = 0.99,
-    eta: float = 0.1,
-    clip: float | None = 50.0,
-    lr: float = 1e-4,
-    weight_decay: float = 1e-4,
-    batch_size: int = 64,
-    max_epochs: int = 30,
-    patience: int = 3,
-    min_delta: float = 1e-6,
-    decay_biases: bool = True,
-    rng: np.random.Generator,
     progress: Callable[[int, dict], None] | None = None,
 ) -> RewardTrainResult:
-    """Fit the reward to the ranked pairs with Adam, keeping the best validation epoch.
+    """Stage 4: fit the reward to the ranked pairs with Adam, keeping the best
+    validation epoch.
 
+    The method's constants (``config.method``) set the nets, the loss and the training;
+    ``config.reward_max_epochs`` the most epochs, ``config.seed`` the shuffling (torch,
+    which initialises the nets, is seeded by the caller); ``use_action`` is the bank's.
     Input statistics for normalisation come from the observations in ``bank``
     (rollouts of the cloned policy), never from rewards. ``train_pairs`` may be one
-    set for every net or a list of one set per net (``FitConfig.pairs_per_net``); the
-    validation pairs and the early stop are shared. ``decay_biases=False`` applies
-    ``weight_decay`` to the weight matrices only.
+    set for every net or a list of one set per net (``Method.pairs_per_net``); the
+    validation pairs and the early stop are shared.
 
     Example:
         >>> from gym_drex.fit.rollouts import Rollout
-        >>> from gym_drex.fit.preferences import sample_pairs
+        >>> from gym_drex.fit.preferences import rank_pairs
         >>> g = np.random.default_rng(0); _ = torch.manual_seed(0)
-        >>> rolls = [Rollout(g.normal(lv, 1, (31, 2)).astype(np.float32), np.zeros((30, 1)),
-        ...                  np.zeros(30), lv, 30) for lv in (0.0, 0.0, 0.9, 0.9)]
+        >>> rolls = [Rollout(g.normal(lv, 1, (51, 2)).astype(np.float32), np.zeros((50, 1)),
+        ...                  np.zeros(50), lv, 50) for lv in (0.0, 0.0, 0.95, 0.95)]
+        >>> cfg = FitConfig(noise_levels=2, rollouts_per_level=2, horizon=50, n_pairs=200,
+        ...                 n_val_pairs=50, reward_max_epochs=5)
         >>> bank = SnippetBank(rolls)
-        >>> kw = dict(n_pairs=200, snippet_length=5, margin=0.3)
-        >>> tr = sample_pairs(bank.levels, bank.lengths, rng=g, **kw)
-        >>> va = sample_pairs(bank.levels, bank.lengths, rng=g, **kw)
-        >>> res = train_reward(bank, tr, va, snippet_length=5, hidden=(16,), lr=1e-2,
-        ...                    max_epochs=5, rng=g)
+        >>> res = train_reward(bank, *rank_pairs(bank, cfg), cfg)
         >>> res.val_accuracy > 0.9
         True
     """
-    obs_dim = bank.obs.shape[-1]
-    act_dim = 0 if bank.acts is None else bank.acts.shape[-1]
-    mean = std = None
-    if normalize_input:
-        flat = [bank.obs[k, : bank.lengths[k]] for k in range(len(bank.lengths))]
-        x = np.concatenate(flat)
-        if bank.acts is not None:
-            xa = np.concatenate([bank.acts[k, : bank.lengths[k]] for k in range(len(bank.lengths))])
-            x = np.concatenate([x, xa], -1)
-        mean, std = input_stats(x)
-    model = RewardEnsemble(
-        [
-            RewardNet(obs_dim, act_dim, hidden=hidden, output=output, mean=mean, std=std)
-            for _ in range(ensemble_size)
-        ]
-    )
+    m = config.method
+    rng = np.random.default_rng([config.seed, 3])
+    model = _new_ensemble(bank, m)
     per_net = isinstance(train_pairs, (list, tuple))
-    if per_net and (len(train_pairs) != ensemble_size
+    if per_net and (len(train_pairs) != m.ensemble_size
                     or len({len(p) for p in train_pairs}) != 1):  # fmt: skip
         sizes = [len(p) for p in train_pairs]
-        raise ValueError(f"`train_pairs` should be one Pairs or {ensemble_size} (one per net) "
-                         f"of equal size. Received sizes {sizes}")  # fmt: skip
-    if decay_biases:
-        opt = torch.optim.Adam(model.parameters(), lr=lr, weight_decay=weight_decay)
+        raise ValueError(f"`train_pairs` should be one Pairs or {m.ensemble_size} (one per "
+                         f"net) of equal size. Received sizes {sizes}")  # fmt: skip
+    if m.decay_biases:
+        opt = torch.optim.Adam(model.parameters(), lr=m.reward_lr,
+                               weight_decay=m.reward_weight_decay)  # fmt: skip
     else:
         params = list(model.parameters())
-        groups = [{"params": [p for p in params if p.dim() > 1]},
-                  {"params": [p for p in params if p.dim() <= 1], "weight_decay": 0.0}]
-        opt = torch.optim.Adam(groups, lr=lr, weight_decay=weight_decay)
+        groups = [
+            {"params": [p for p in params if p.dim() > 1]},
+            {"params": [p for p in params if p.dim() <= 1], "weight_decay": 0.0},
+        ]
+        opt = torch.optim.Adam(groups, lr=m.reward_lr, weight_decay=m.reward_weight_decay)
     best, best_state, bad, history = math.inf, None, 0, []
     epoch = 0
-    for epoch in range(1, max_epochs + 1):
+    for epoch in range(1, config.reward_max_epochs + 1):
         model.train()
-        if per_net:
-            orders = [rng.permutation(len(p)) for p in train_pairs]
-            n_train = len(orders[0])  # the sets are of equal size (checked above)
-        else:
-            order = rng.permutation(len(train_pairs))
-            n_train = len(order)
-        for s in range(0, n_train, batch_size):
-            # Members are independent: the sum of their losses trains each on its own.
-            if per_net:
-                loss = 0.0
-                for m, (p, o) in enumerate(zip(train_pairs, orders, strict=True)):
-                    vi, vj = _pair_values(model, bank, p.subset(o[s : s + batch_size]),
-                                          snippet_length, gamma, member=m)  # fmt: skip
-                    loss = loss + preference_loss(vi[0], vj[0], eta=eta, clip=clip)
-            else:
-                sub = train_pairs.subset(order[s : s + batch_size])
-                vi, vj = _pair_values(model, bank, sub, snippet_length, gamma)
-                loss = sum(preference_loss(vi[m], vj[m], eta=eta, clip=clip)
-                           for m in range(len(vi)))  # fmt: skip
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
+        _train_epoch(model, bank, train_pairs, m, opt, rng)
         model.eval()
-        val_loss, val_acc = _evaluate(model, bank, val_pairs, snippet_length, gamma, eta, clip)
+        val_loss, val_acc = _evaluate(model, bank, val_pairs, m)
         row = {"epoch": epoch, "val_loss": val_loss, "val_accuracy": val_acc}
         history.append(row)
         if progress is not None:
             progress(epoch, row)
-        if val_loss < best - min_delta:
+        if val_loss < best - m.reward_min_delta:
             best, best_state, bad = val_loss, copy.deepcopy(model.state_dict()), 0
         else:
             bad += 1
-            if bad >= patience:
+            if bad >= m.reward_patience:
                 break
     if best_state is not None:
         model.load_state_dict(best_state)
     model.eval()
     if per_net:  # the accuracy of the ensemble on every net's training pairs
         train_pairs = Pairs.concat(train_pairs)
-    _, train_acc = _evaluate(model, bank, train_pairs, snippet_length, gamma, eta, clip)
-    val_loss, val_acc = _evaluate(model, bank, val_pairs, snippet_length, gamma, eta, clip)
+    _, train_acc = _evaluate(model, bank, train_pairs, m)
+    val_loss, val_acc = _evaluate(model, bank, val_pairs, m)
     return RewardTrainResult(model, train_acc, val_acc, val_loss, epoch, history)
+
+
+def _new_ensemble(bank: SnippetBank, m: Method) -> RewardEnsemble:
+    """The method's untrained ensemble, standardising with the bank's statistics."""
+    obs_dim = bank.obs.shape[-1]
+    act_dim = 0 if bank.acts is None else bank.acts.shape[-1]
+    mean = std = None
+    if m.normalize_input:
+        flat = [bank.obs[k, : bank.lengths[k]] for k in range(len(bank.lengths))]
+        x = np.concatenate(flat)
+        if bank.acts is not None:
+            xa = np.concatenate([bank.acts[k, : bank.lengths[k]] for k in range(len(bank.lengths))])
+            x = np.concatenate([x, xa], -1)
+        mean, std = input_stats(x)
+    return RewardEnsemble([
+        RewardNet(obs_dim, act_dim, hidden=m.reward_hidden, output=m.output, mean=mean, std=std)
+        for _ in range(m.ensemble_size)
+    ])  # fmt: skip
+
+
+def _train_epoch(
+    model: RewardEnsemble, bank: SnippetBank, train_pairs: Pairs | list[Pairs], m: Method,
+    opt: torch.optim.Optimizer, rng: np.random.Generator,
+) -> None:  # fmt: skip
+    """One epoch over the training pairs, in minibatches of ``m.reward_batch_size``."""
+    per_net = isinstance(train_pairs, (list, tuple))
+    if per_net:
+        orders = [rng.permutation(len(p)) for p in train_pairs]
+        n_train = len(orders[0])  # the sets are of equal size (checked by the caller)
+    else:
+        order = rng.permutation(len(train_pairs))
+        n_train = len(order)
+    size, length = m.reward_batch_size, m.snippet_length
+    for s in range(0, n_train, size):
+        # Members are independent: the sum of their losses trains each on its own.
+        if per_net:
+            loss = 0.0
+            for k, (p, o) in enumerate(zip(train_pairs, orders, strict=True)):
+                vi, vj = _pair_values(model, bank, p.subset(o[s : s + size]), length, m.gamma,
+                                      member=k)  # fmt: skip
+                loss = loss + preference_loss(vi[0], vj[0], eta=m.eta, clip=m.clip)
+        else:
+            sub = train_pairs.subset(order[s : s + size])
+            vi, vj = _pair_values(model, bank, sub, length, m.gamma)
+            loss = sum(preference_loss(vi[k], vj[k], eta=m.eta, clip=m.clip)
+                       for k in range(len(vi)))  # fmt: skip
+        opt.zero_grad()
+        loss.backward()
+        opt.step()

@@ -1,7 +1,11 @@
 """Stage 2 of D-REX, continued: noisy rollouts of the cloned policy.
 
-Rollouts of one batch step together: the policy runs once per step on the whole
-batch, so a 100-rollout batch costs little more in torch than a single one.
+:func:`noisy_rollouts` is the stage: ``rollouts_per_level`` rollouts at each noise
+level for the ranking, and ``eval_rollouts_per_level`` more, from other env seeds,
+held out for the correlation report. All rollouts of a call step together as one
+batch: the policy runs once per step on the whole batch, so 100 rollouts cost little
+more in torch than one, and the batch (part of what a seeded fit reproduces) is the
+same on every machine.
 
 Fixed horizon (improved preset): envs with a ``terminate_when_unhealthy`` option are
 made with it off, and each rollout records the step at which the standard env would
@@ -22,12 +26,17 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from gym_drex.fit.config import FitConfig
 from gym_drex.fit.noise import ActionNoise
 
 __all__ = [
-    "Rollout", "collect_rollouts", "make_rollout_env", "flatten_obs", "env_spec",
-    "watches_termination",
+    "Rollout", "noisy_rollouts", "still_pose_rollouts", "collect_rollouts",
+    "make_rollout_env", "flatten_obs", "env_spec", "watches_termination",
 ]  # fmt: skip
+
+#: Rollout k of a fit at seed s resets its env with seed ``s * ROLLOUT_SEED_STRIDE + k``
+#: (held-out rollouts from ``+ 500_000``, the still pose from ``+ 900_000``).
+ROLLOUT_SEED_STRIDE = 1_000_003
 
 
 @dataclass(frozen=True)
@@ -144,69 +153,126 @@ def flatten_obs(space: spaces.Space, obs) -> np.ndarray:
     return np.asarray(spaces.flatten(space, obs), np.float32)
 
 
+def noisy_rollouts(
+    env_id: str,
+    act: Callable[[np.ndarray], np.ndarray],
+    config: FitConfig,
+    env_kwargs: dict | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> tuple[list[Rollout], list[Rollout]]:
+    """Stage 2: the cloned policy ``act`` rolled out with ``config.noise`` at every
+    level of ``config.levels``; returns the ranked rollouts (``rollouts_per_level``
+    per level, level by level) and the held-out ones (``eval_rollouts_per_level``).
+
+    Example:
+        >>> act = lambda o: np.zeros((len(o), 1), np.float32)
+        >>> cfg = FitConfig(noise_levels=2, rollouts_per_level=2, eval_rollouts_per_level=1,
+        ...                 horizon=50, noise="gaussian")
+        >>> ranked, held_out = noisy_rollouts("Pendulum-v1", act, cfg)
+        >>> [r.level for r in ranked], [r.level for r in held_out]
+        ([0.0, 0.0, 0.95, 0.95], [0.0, 0.95])
+    """
+    levels = np.repeat(config.levels, config.rollouts_per_level).tolist()
+    eval_levels = np.repeat(config.levels, config.eval_rollouts_per_level).tolist()
+    seed = config.seed * ROLLOUT_SEED_STRIDE
+    done = (lambda n: None) if progress is None else progress
+    ranked = collect_rollouts(env_id, act, levels, config, seed=seed, env_kwargs=env_kwargs,
+                              progress=done)  # fmt: skip
+    held_out = collect_rollouts(env_id, act, eval_levels, config, seed=seed + 500_000,
+                                env_kwargs=env_kwargs,
+                                progress=lambda n: done(len(levels) + n))  # fmt: skip
+    return ranked, held_out
+
+
+def still_pose_rollouts(
+    env_id: str, config: FitConfig, act_space: spaces.Space, env_kwargs: dict | None = None
+) -> list[Rollout]:
+    """The still-pose prior's rollouts (``config.still_pose``): ``rollouts_per_level``
+    rollouts that hold a reset pose still for the horizon, with zero actions, at the
+    method's ``still_pose_level``. Each is one reset observation repeated (other env
+    seeds than the noisy rollouts'); no step is run, so no reward, true or learned, is
+    read. They join the ranked rollouts, so they also enter the reward net's input
+    standardisation (5 of 105 rollouts at the default budget).
+
+    Example:
+        >>> from gymnasium.spaces import Box
+        >>> cfg = FitConfig(rollouts_per_level=2, horizon=50, still_pose=True)
+        >>> rs = still_pose_rollouts("Pendulum-v1", cfg, Box(-2, 2, (1,)))
+        >>> len(rs), rs[0].level, bool((rs[0].obs == rs[0].obs[0]).all())
+        (2, 0.8, True)
+    """
+    env = gym.make(env_id, **(env_kwargs or {}))
+    try:
+        out = []
+        for k in range(config.rollouts_per_level):
+            obs, _ = env.reset(seed=config.seed * ROLLOUT_SEED_STRIDE + 900_000 + k)
+            flat = flatten_obs(env.observation_space, obs)
+            h = config.horizon
+            # Read only with use_action (then a Box: the fit checks); Dict/Tuple spaces
+            # have no shape, and their placeholder is never looked at.
+            acts = np.zeros((h, *(act_space.shape or ())), dtype=act_space.dtype or np.float32)
+            out.append(Rollout(np.tile(flat, (h + 1, 1)), acts, np.zeros(h),
+                               float(config.method.still_pose_level), h))  # fmt: skip
+        return out
+    finally:
+        env.close()
+
+
 def collect_rollouts(
     env_id: str,
     act: Callable[[np.ndarray], np.ndarray],
     levels: list[float],
+    config: FitConfig,
     *,
-    noise: str,
-    horizon: int,
-    fixed_horizon: bool,
     seed: int,
     env_kwargs: dict | None = None,
-    n_envs: int = 0,
     progress: Callable[[int], None] | None = None,
 ) -> list[Rollout]:
-    """Roll out the greedy policy ``act`` once per entry of ``levels``, with noise.
+    """Roll out the greedy policy ``act`` once per entry of ``levels``, with
+    ``config.noise`` for ``config.horizon`` steps (fixed or variable horizon, as the
+    method says), all rollouts stepping as one batch.
 
     Rollout ``k`` resets its env with ``seed + k`` and draws its noise from a
-    generator seeded by ``(seed, k)``, whatever the batching. The greedy actions are
-    computed for the batch's live rollouts at once, and a torch policy's batched
-    matmul can round differently at another batch size (about 1e-7), which a
-    simulator then amplifies. So the same arguments give the same rollouts bit for
-    bit, but another ``n_envs`` (or, with ``fixed_horizon=False``, other rollouts in
-    the batch ending at other steps) can move a rollout. ``n_envs`` is part of
-    :class:`~gym_drex.fit.config.FitConfig`, so a fit config reproduces.
+    generator seeded by ``(seed, k)``. The greedy actions are computed for the batch's
+    live rollouts at once, and a torch policy's batched matmul can round differently
+    at another batch size (about 1e-7), which a simulator then amplifies: the same
+    arguments give the same rollouts bit for bit.
 
     Args:
         act: greedy policy on a batch of flat observations ``(N, obs_dim)``.
         levels: one noise level per rollout.
-        n_envs: rollouts stepped together (0: all at once).
+        config: a config with ``noise`` resolved (the fit resolves the preset's).
         progress: called with the number of rollouts finished so far.
 
     Example:
         >>> act = lambda o: np.zeros((len(o), 1), np.float32)
-        >>> rs = collect_rollouts("Pendulum-v1", act, [0.0, 0.5], noise="gaussian",
-        ...                       horizon=20, fixed_horizon=True, seed=0)
+        >>> rs = collect_rollouts("Pendulum-v1", act, [0.0, 0.5],
+        ...                       FitConfig(noise="gaussian", horizon=50), seed=0)
         >>> [r.obs.shape for r in rs], [r.length for r in rs], rs[0].ended
-        ([(21, 3), (21, 3)], [20, 20], None)
+        ([(51, 3), (51, 3)], [50, 50], None)
     """
     n_total = len(levels)
     if n_total == 0:
         return []
-    batch = n_total if n_envs <= 0 else min(n_envs, n_total)
+    noise = config.noise or config.method.noise
+    horizon, fixed_horizon = config.horizon, config.method.fixed_horizon
     envs = [
         make_rollout_env(
             env_id, horizon=horizon, fixed_horizon=fixed_horizon, env_kwargs=env_kwargs
         )
-        for _ in range(batch)
+        for _ in range(n_total)
     ]
     obs_space, act_space = envs[0].observation_space, envs[0].action_space
     # Where the termination condition was switched off, watch it instead.
     watch = watches_termination(env_id, fixed_horizon)
-    out: list[Rollout] = []
     try:
-        for start in range(0, n_total, batch):
-            idx = list(range(start, min(start + batch, n_total)))
-            out.extend(
-                _run_batch(envs[: len(idx)], act, [levels[k] for k in idx], idx, noise,
-                           horizon, fixed_horizon, seed, obs_space, act_space, watch)
-            )  # fmt: skip
-            if progress is not None:
-                progress(len(out))
+        out = _run_batch(envs, act, list(levels), list(range(n_total)), noise, horizon,
+                         fixed_horizon, seed, obs_space, act_space, watch)  # fmt: skip
     finally:
         for e in envs:
             e.close()
+    if progress is not None:
+        progress(len(out))
     return out
 
 
