@@ -15,9 +15,7 @@ Two steps, so that a new reward model can be judged without training PPO again:
    with ``--train-env-kwargs '{"forward_reward_weight": -1}'``, running backwards: the
    exploit PPO found on one learned reward). Also reported: the
    correlation on the episodes better than the demonstrator, and where the learned
-   return peaks. Writes ``results/fidelity_<env>.json`` and ``.png``. With
-   ``--average``, the step-by-step mean of the models' rewards is scored as one more
-   row (its ``sha256`` entry joins the members' short hashes).
+   return peaks. Writes ``results/fidelity_<env>.json`` and ``.png``.
 
 The true reward is only read here to evaluate; nothing here trains a reward model.
 
@@ -28,6 +26,7 @@ The true reward is only read here to evaluate; nothing here trains a reward mode
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import os
 from pathlib import Path
@@ -68,8 +67,6 @@ def collect(a: argparse.Namespace) -> None:
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from gym_drex._format import atomic_write
-
     torch.set_num_threads(1)
     out_dir = HERE / "results" / "fidelity" / _short(a.env)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -102,12 +99,13 @@ def collect(a: argparse.Namespace) -> None:
             print(f"{trained} steps: matches the saved {target.name}", flush=True)
             continue
 
-        with atomic_write(target, "wb") as f:
-            np.savez_compressed(
-                f, obs=np.concatenate([e["obs"] for e in eps]),
-                act=np.concatenate([e["act"] for e in eps]), lengths=lengths,
-                true=np.array([e["true"] for e in eps]), steps=np.array(trained),
-            )  # fmt: skip
+        buf = io.BytesIO()
+        np.savez_compressed(
+            buf, obs=np.concatenate([e["obs"] for e in eps]),
+            act=np.concatenate([e["act"] for e in eps]), lengths=lengths,
+            true=np.array([e["true"] for e in eps]), steps=np.array(trained),
+        )  # fmt: skip
+        _write_atomically(target, buf.getvalue())
         print(f"{trained} steps: true {np.mean([e['true'] for e in eps]):.0f}", flush=True)
 
 
@@ -121,6 +119,13 @@ def load_episodes(env_id: str) -> list[dict]:
                             "obs": z["obs"][s:e], "act": z["act"][s:e],
                             "tag": f.name.split("steps_")[0]})  # fmt: skip
     return out
+
+
+def _write_atomically(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` whole or not at all (a temporary file, then a rename)."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
 
 
 def score(a: argparse.Namespace) -> None:
@@ -157,12 +162,6 @@ def score(a: argparse.Namespace) -> None:
         if demo_obs is not None:
             r_demo = m(demo_obs, demo_act if m.uses_action else None)
         scored.append((p, model_sha256(p), per_step, r_demo))
-    if a.average and len(scored) > 1:
-        # The mean of the models' rewards, step by step: an ensemble of separate fits.
-        per_step = [np.mean([s[2][i] for s in scored], axis=0) for i in range(len(eps))]
-        r_demo = None if demo_obs is None else np.mean([s[3] for s in scored], axis=0)
-        label = f"mean of the {len(scored)} models above"
-        scored.append((label, "+".join(s[1][:8] for s in scored), per_step, r_demo))
     rows, learned_by = [], {}
     for p, sha, per_step, r_demo in scored:
         learned = np.array([float(x.sum()) for x in per_step])
@@ -198,11 +197,8 @@ def score(a: argparse.Namespace) -> None:
     if a.no_write:
         return
     base = HERE / "results" / f"fidelity_{_short(a.env)}"
-    from gym_drex._format import atomic_write
-
-    with atomic_write(base.with_suffix(".json"), "w") as f:
-        f.write(json.dumps({"env": a.env, "demo_return": a.demo_return, "rows": rows},
-                           indent=1) + "\n")  # fmt: skip
+    text = json.dumps({"env": a.env, "demo_return": a.demo_return, "rows": rows}, indent=1)
+    _write_atomically(base.with_suffix(".json"), (text + "\n").encode())
     n = len(scored)
     fig, axes = plt.subplots(1, n, figsize=(max(4.5 * n, 7.0), 4), squeeze=False)
     for ax, (p, *_), r in zip(axes[0], scored, rows, strict=True):
@@ -245,8 +241,6 @@ def main() -> None:
     s.add_argument("--demos", default=None,
                    help="demos.npz: also report the demos' mean learned reward per step")
     s.add_argument("--no-write", action="store_true", help="print the table only")
-    s.add_argument("--average", action="store_true",
-                   help="also score the step-by-step mean of the models' rewards")  # fmt: skip
     s.add_argument("models", nargs="*", help="model folders (default: bundled for the env)")
     a = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")

@@ -35,23 +35,32 @@ def key(env_id: str, preset: str, seed: int) -> str:
     return f"{env_id}/{preset}/seed{seed}"
 
 
-# Lines written before fits recorded their config were all fitted with the improved
-# preset's 2x256 MLP reward (changed 2026-12-13); they count for the baseline only.
-LEGACY = {"reward_hidden": [256, 256], "reward_lr": 1e-4, "reward_weight_decay": 1e-4}
-
-
-def current(row: dict) -> bool:
-    """Whether a line was fitted with its preset's current knobs (on the knobs it has),
-    the offset rule resolved for the env as the fit resolves and records it (HalfCheetah
-    never terminates, so its improved fits run "floor")."""
-    from gym_drex.bench.grid import knobs_match
+def now_config(env_id: str, preset: str, seed: int) -> dict:
+    """The 1.0 fit config a line of ``preset`` at ``seed`` records: noise and offset
+    resolved for the env as the fit resolves them (HalfCheetah never terminates, so
+    its improved fits run "floor")."""
     from gym_drex.fit.config import FitConfig, offset_for_env
     from gym_drex.fit.rollouts import watches_termination
 
-    cfg = FitConfig.preset(row["preset"], seed=row["seed"])
-    offset = offset_for_env(cfg.offset, watches_termination(row["env_id"], cfg.fixed_horizon))
-    now = {**cfg.to_dict(), "offset": offset}
-    return knobs_match(row.get("config") or {**now, **LEGACY}, now)
+    cfg = FitConfig(preset=preset, seed=seed)
+    m = cfg.method
+    offset = offset_for_env(m.offset, watches_termination(env_id, m.fixed_horizon))
+    return {**cfg.to_dict(), "noise": m.noise, "offset": offset}  # both envs: Box actions
+
+
+def current(row: dict) -> bool:
+    """Whether a line was fitted with its preset's current method: a 1.0 line records
+    the same config; a 0.1.0 line (no ``preset`` in its config) the 0.1.0 knobs that run
+    it (results_io.old_config). Lines without a config predate both."""
+    from results_io import OLD_LATE_KNOBS, old_config
+
+    recorded = row.get("config")
+    if not recorded:
+        return False
+    now = now_config(row["env_id"], row["preset"], row["seed"])
+    if "preset" in recorded:
+        return recorded == now
+    return {**OLD_LATE_KNOBS, **recorded} == old_config(now)
 
 
 def rows() -> list[dict]:
@@ -79,7 +88,7 @@ def run() -> None:
                     continue
                 t = time.perf_counter()
                 with tempfile.TemporaryDirectory() as tmp:
-                    res = fit(demos, config=FitConfig.preset(preset, seed=seed),
+                    res = fit(demos, config=FitConfig(preset=preset, seed=seed),
                               out_dir=Path(tmp) / "m")  # fmt: skip
                 r = res.report
                 line = {

@@ -9,13 +9,17 @@ demonstrator, and the idle check (reset pose held / demos, per step). The true r
 is read only to score, as in every fidelity figure; the fits never see it.
 
 One JSON line per (tag, env, seed) is appended to ``--out``; a rerun skips what is there.
-``--set KNOB=VALUE`` overrides a FitConfig knob of the preset (a JSON value):
+``--set FIELD=VALUE`` sets a FitConfig field (a JSON value), e.g. ``still_pose=true`` or,
+for a quick check, a budget field such as ``n_pairs=500``:
 
     python benchmarks/fit_variance.py benchmarks/demos/halfcheetah.npz --demo-return 785 \\
         --seeds 0 1 2 3 4 --tag preset
-    python benchmarks/fit_variance.py benchmarks/demos/halfcheetah.npz --demo-return 785 \\
-        --seeds 0 1 2 3 4 --tag patience20 --set reward_patience=20
+    python benchmarks/fit_variance.py benchmarks/demos/hopper.npz --seeds 0 1 2 \\
+        --tag still --set still_pose=true
     python benchmarks/fit_variance.py --table
+
+Rows recorded before 1.0 may name method constants that are no FitConfig field any
+more (``reward_patience``, say); ``--table`` still renders them.
 """
 
 from __future__ import annotations
@@ -34,12 +38,12 @@ OUT = HERE / "results" / "fit_variance.jsonl"
 
 
 def parse_set(items: list[str]) -> dict:
-    """``["reward_patience=20", "reward_lr=3e-3"]`` -> ``{"reward_patience": 20, ...}``."""
+    """``["still_pose=true", "n_pairs=500"]`` -> ``{"still_pose": True, "n_pairs": 500}``."""
     out = {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key:
-            raise SystemExit(f"`--set` takes KNOB=VALUE; got {item!r}")
+            raise SystemExit(f"`--set` takes FIELD=VALUE; got {item!r}")
         out[key] = json.loads(value)
     return out
 
@@ -47,7 +51,8 @@ def parse_set(items: list[str]) -> dict:
 def score_fit(
     demos: str, seed: int, preset: str, overrides: dict, demo_return: float | None
 ) -> dict:
-    """Fit ``demos`` at ``seed`` with the preset and ``overrides`` (nothing written) and
+    """Fit ``demos`` at ``seed`` with the preset and ``overrides`` (FitConfig fields;
+    nothing written) and
     score the fit as the module docstring says.
 
     Example:
@@ -65,8 +70,7 @@ def score_fit(
     from fidelity_beyond_demos import load_episodes  # the sibling script's saved episodes
 
     torch.set_num_threads(1)
-    make = FitConfig.improved if preset == "improved" else FitConfig.drex
-    result = fit(demos, config=make(seed=seed, **overrides))
+    result = fit(demos, config=FitConfig(preset=preset, seed=seed, **overrides))
     r = result.report
     eps = load_episodes(r["env_id"])
     row = {
@@ -120,7 +124,7 @@ def main() -> None:
     p.add_argument("demos", nargs="?")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--preset", choices=["improved", "drex"], default="improved")
-    p.add_argument("--set", action="append", default=[], metavar="KNOB=VALUE")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
     p.add_argument("--tag", default="preset", help="names this set of overrides in --out")
     p.add_argument("--demo-return", type=float, default=None,
                    help="the demonstrator's average true return (for the 'better' column)")

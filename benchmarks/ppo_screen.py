@@ -67,8 +67,8 @@ def screen(model_path: str, seed: int, a: argparse.Namespace, done: set) -> None
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from gym_drex.reward_model import RewardModel
     from gym_drex.bench.train import resolve_target
+    from gym_drex.reward_model import RewardModel
 
     torch.set_num_threads(1)
     steps = list(range(a.eval_every, a.timesteps + 1, a.eval_every))

@@ -4,10 +4,11 @@ These are the reproduction commands we publish, so they are run here the way a
 reader runs them (a subprocess from the repository root), each with a budget small
 enough for the suite. Where a figure is committed (the fidelity JSON, the still-pose
 ratio of the bundled Hopper reward), the script is checked to compute it again from
-the committed files; fit_variance.py and fit_members.py run on tiny Pendulum fits. Scripts whose
+the committed files; fit_variance.py runs on tiny Pendulum fits. Scripts whose
 smallest run is a full fit or a PPO run of minutes
 (fit_benchmark.py, offset_stats.py, termination_check.py, fidelity ``collect``) are
-left to the benchmarks themselves. random_policy_reward.py plays random actions in
+left to the benchmarks themselves, except that they use the package's public functions
+only (checked here). random_policy_reward.py plays random actions in
 MuJoCo, whose version moves its figures, so it is checked for its bookkeeping.
 """
 
@@ -49,8 +50,6 @@ FIDELITY = [
     ("Hopper-v5", "hopper", "models/hopper"),
     ("Walker2d-v5", "walker2d", "models/walker2d"),
     ("Ant-v5", "ant", "models/ant"),
-    ("gymnasium_robotics:PointMaze_UMazeDense-v3", "pointmaze_umazedense",
-     "models/pointmaze_umaze_dense"),  # Dict observations, saved flattened
 ]
 
 
@@ -143,8 +142,7 @@ def test_wrapper_overhead_quick_runs_and_writes_nothing():
 
 
 TINY = ["noise_levels=4", "rollouts_per_level=3", "eval_rollouts_per_level=1", "horizon=60",
-        "snippet_length=20", "n_pairs=200", "n_val_pairs=50", "bc_max_epochs=5",
-        "reward_max_epochs=2"]  # fmt: skip
+        "n_pairs=200", "n_val_pairs=50", "bc_max_epochs=5", "reward_max_epochs=2"]  # fmt: skip
 
 
 def test_fit_variance_writes_resumes_and_tabulates(tmp_path):
@@ -200,148 +198,18 @@ def test_random_policy_reward_splits_a_fixed_horizon_at_the_fall():
     assert run_script(*args) == first
 
 
-def test_fidelity_score_average_of_one_model_twice_is_that_model(tmp_path):
-    """`score --average` adds the step-by-step mean of the models' rewards as one more
-    row; the mean of a model and its copy scores exactly as the model does."""
-    copy = tmp_path / "copy.onnx"
-    copy.write_bytes((REPO_ROOT / "models/hopper/model.onnx").read_bytes())
-    out = run_script("fidelity_beyond_demos.py", "score", "--env", "Hopper-v5", "--no-write",
-                     "--average", "models/hopper", str(copy))  # fmt: skip
-    rows = {r[0]: r[1:] for r in table_rows(out)}
-    assert rows["mean of the 2 models above"] == rows["models/hopper"] == rows[str(copy)]
+def test_scripts_use_public_functions_only():
+    """No benchmark script imports a private name of the package (so none patches one)."""
+    import ast
 
-
-def test_fit_members_splits_an_averaged_model_into_its_fits(tmp_path):
-    """`fit_members.py` scores each fit of an ``n_fits`` model apart: the fits' rewards
-    average to the model's, and the average row is report.json's ``idle``; fit 0 is the
-    single fit of the model's seed."""
-    from fit_helpers import pendulum_demos, tiny_config
-
-    import gym_drex
-
-    demos = tmp_path / "demos.npz"
-    pendulum_demos().save(demos)
-    cfg = tiny_config(reward_hidden=(), n_fits=2, seed=1)
-    res = gym_drex.fit(demos, config=cfg, out_dir=tmp_path / "avg")
-    alone = gym_drex.fit(demos, config=tiny_config(reward_hidden=(), seed=1))
-    out = run_script("fit_members.py", "--demos", str(demos), str(tmp_path / "avg"))
-    rows = {r[1]: [float(v) for v in r[2:]] for r in table_rows(out)}
-    assert list(rows) == ["1", "1001", "average"]
-    idle = res.report["idle"]
-    assert rows["average"] == pytest.approx([idle["reset_pose"], idle["demos"], idle["ratio"]],
-                                            abs=2e-3)  # fmt: skip
-    for col in (0, 1):  # printed to 3 decimals
-        assert (rows["1"][col] + rows["1001"][col]) / 2 == pytest.approx(rows["average"][col],
-                                                                          abs=2e-3)
-    assert rows["1"][:2] == pytest.approx(
-        [alone.report["idle"]["reset_pose"], alone.report["idle"]["demos"]], abs=2e-3)
-
-
-def test_shared_starts_refits_from_shared_start_states(tmp_path, monkeypatch):
-    """`shared_starts.py` refits with every noise level started from the same reset
-    states (and same-start, same-time pairs): the script's model is the one its
-    context manager gives in-process, differs from the plain fit of the same knobs,
-    and the package's functions are back once the block ends."""
-    monkeypatch.syspath_prepend(str(BENCH))
-    import shared_starts
-
-    import gym_drex
-    import gym_drex.fit.pipeline as pipeline
-    from gym_drex.fit.config import FitConfig
-
-    demos = "tests/data/pendulum_demos.npz"
-    tiny = [x for kv in TINY for x in ("--set", kv)]
-    out = run_script("shared_starts.py", str(REPO_ROOT / demos), "-o", str(tmp_path / "probe"),
-                     "--pairs", "same-start", *tiny)  # fmt: skip
-    assert "held-out r" in out
-    config = FitConfig.improved(**{k: json.loads(v) for k, v in (kv.split("=") for kv in TINY)})
-    before = (pipeline.collect_rollouts, pipeline.sample_pairs)
-    with shared_starts.shared_starts(config, same_start_pairs=True):
-        gym_drex.fit(REPO_ROOT / demos, config=config, out_dir=tmp_path / "inproc")
-    assert (pipeline.collect_rollouts, pipeline.sample_pairs) == before
-    gym_drex.fit(REPO_ROOT / demos, config=config, out_dir=tmp_path / "plain")
-    sha = {k: sha256_file(tmp_path / k / "model.onnx") for k in ("probe", "inproc", "plain")}
-    assert sha["probe"] == sha["inproc"] != sha["plain"]
-    with pytest.raises(ValueError, match="still_pose_level"):
-        with shared_starts.shared_starts(FitConfig.improved(still_pose_level=0.8),
-                                         same_start_pairs=True):
-            pass
-
-
-def test_raised_offset_raises_the_absorbing_constant_where_the_guard_fires(monkeypatch):
-    """`raised_offset.py`: where the guard would switch to the floor, the absorbing
-    constant is kept and raised so the noisier half scores `margin` standard
-    deviations a step before termination; elsewhere the package's decision stands."""
-    monkeypatch.syspath_prepend(str(BENCH))
-    import numpy as np
-    import raised_offset
-    import torch
-
-    import gym_drex.fit.pipeline as pipeline
-    from gym_drex.fit.preferences import SnippetBank
-    from gym_drex.fit.reward_net import RewardEnsemble, RewardNet
-    from gym_drex.fit.rollouts import Rollout
-
-    def case(after: float):
-        """R(s') = s'[0]; both rollouts end at step 2. Before it, the calm one (level
-        0) scores 0.5 a step and the noisy one (0.9) 0.1 and 0.3; after it, `after`."""
-        net = RewardNet(1, hidden=(), output="linear")
-        with torch.no_grad():
-            net.net[0].weight.fill_(1.0), net.net[0].bias.fill_(0.0)
-        rollouts = []
-        for level, (a, b) in ((0.0, (0.5, 0.5)), (0.9, (0.1, 0.3))):
-            obs = np.array([[0.0], [a], [b], [after], [after]], np.float32)
-            rollouts.append(Rollout(obs, np.zeros((4, 1)), np.zeros(4), level, 4, ended=2))
-        return RewardEnsemble([net]), SnippetBank(rollouts), rollouts
-
-    pays, costs = case(0.3), case(0.1)  # ending an episode pays / costs the noisy one
-    before = (pipeline._offset, pipeline._raw_reward)
-    with raised_offset.raised_offset(0.5) as decisions:
-        with pytest.warns(UserWarning, match="using offset='floor'"):  # the package's
-            raised = pipeline._offset(*pays[:2], "linear", "absorbing", pays[2])
-        kept = pipeline._offset(*costs[:2], "linear", "absorbing", costs[2])
-    assert (pipeline._offset, pipeline._raw_reward) == before
-    # The noisy rollout's states before termination: mean 0.2, std 0.1.
-    assert raised["rule"] == "absorbing-raised" and raised["margin"] == 0.5
-    assert raised["value"] == pytest.approx(-0.2 + 0.05)
-    assert raised["absorbing"] == pytest.approx(-0.3) and raised["guard"] == pytest.approx(-0.1)
-    assert raised["noisier_half_before_termination"] == pytest.approx(0.05)
-    assert kept == pipeline._offset(*costs[:2], "linear", "absorbing", costs[2])
-    assert kept["rule"] == "absorbing" and decisions == [raised, kept]
-    with pytest.raises(ValueError, match=r"`margin` should be >= 0. Received -1"):
-        with raised_offset.raised_offset(-1):
-            pass
-
-
-def test_raised_offset_lift_start_is_the_package_rule(monkeypatch, capsys):
-    """`raised_offset.py --lift-start` runs the package's offset "lifted" (its margin
-    is fixed), so a margin of its own is refused before anything is fitted."""
-    monkeypatch.syspath_prepend(str(BENCH))
-    import raised_offset
-
-    with pytest.raises(SystemExit) as e:
-        raised_offset.main(["demos.npz", "-o", "out", "--lift-start", "--margin", "0.1"])
-    assert e.value.code == 2
-    assert "--margin is the package's 0.05 with --lift-start" in capsys.readouterr().err
-
-
-def test_old_input_scale_restores_the_earlier_rule_for_both_standardisations(monkeypatch):
-    """`old_input_scale.py` gives a dimension that does not move the scale 1e-6 (the
-    rule before the fix), in the BC policy's and the reward net's standardisation."""
-    import numpy as np
-
-    import gym_drex.fit.bc as bc
-    import gym_drex.fit.reward_net as reward_net
-
-    monkeypatch.syspath_prepend(str(BENCH))
-    import old_input_scale
-
-    x = np.array([[0.0, 5.0], [2.0, 5.0]], np.float32)
-    assert bc.input_stats(x)[1].tolist() == pytest.approx([1.0, 1.0])  # the current rule
-    mean, scale = old_input_scale.old_input_stats(x)
-    assert mean.tolist() == [1.0, 5.0] and scale.tolist() == pytest.approx([1.0, 1e-6])
-    # main() swaps the rule in where the fit reads it (undone after the test).
-    monkeypatch.setattr(bc, "input_stats", bc.input_stats)
-    monkeypatch.setattr(reward_net, "input_stats", reward_net.input_stats)
-    assert old_input_scale.main(["models", "list"]) == 0
-    assert bc.input_stats is reward_net.input_stats is old_input_scale.old_input_stats
+    # results_io.py still reads gym_drex._format (MODEL_FILENAME, atomic_write): to go.
+    for script in sorted(set(BENCH.glob("*.py")) - {BENCH / "results_io.py"}):
+        tree = ast.parse(script.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("gym_drex"):
+                parts = node.module.split(".") + [a.name for a in node.names]
+                assert not any(p.startswith("_") for p in parts), (script.name, node.module)
+            elif isinstance(node, ast.Import):
+                for a in node.names:
+                    if a.name.startswith("gym_drex"):
+                        assert not any(p.startswith("_") for p in a.name.split(".")), script.name

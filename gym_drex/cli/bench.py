@@ -29,7 +29,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="local process pool, or Ray tasks (default: local)")  # fmt: skip
     p.add_argument("--workers", type=int, default=None, help="parallel cells (default: cores)")
     p.add_argument("--ppo-workers", type=int, default=1, metavar="N",
-                   help="for grids with ppo_tries: run N of a cell's PPO runs at once "
+                   help="for grids with ppo_tries > 1: run N of a cell's PPO runs at once "
                    "(one process each; default: 1)")  # fmt: skip
     p.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
     p.add_argument("--workdir", default="runs", help="where fitted models go (default: runs)")
@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
         >>> run(build_parser().parse_args(["bench"]))
         Traceback (most recent call last):
         ...
-        ValueError: `grid` is required unless --report is given
+        ValueError: GRID is required unless --report is given
     """
     from gym_drex.fit import require_torch
     from gym_drex.fit._mujoco import mujoco_warnings_once
@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
         grids = [args.grid] if args.grid else None  # the planned cells, when given
         toml = [r for r in args.report if str(r).endswith(".toml")]
         if toml:  # `--report R.jsonl g.toml`: nargs="+" took the grid as a results file
-            raise ValueError(f"`--report` takes results JSONL files; {toml[0]!r} is a grid "
+            raise ValueError(f"--report takes results JSONL files; {toml[0]!r} is a grid "
                              f"file: give it before --report (gym-drex bench GRID --report "
                              f"RESULTS)")  # fmt: skip
         with mujoco_warnings_once():  # reading a grid makes its envs once
@@ -72,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {out}")
         return 0
     if not args.grid:
-        raise ValueError("`grid` is required unless --report is given")
+        raise ValueError("GRID is required unless --report is given")
     require_torch()
     from pathlib import Path
 
@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
         grid = load_grid(args.grid)
     results = args.results or str(Path(args.grid).with_suffix(".jsonl"))
     if Path(results).is_dir():
-        raise ValueError(f"`--results` should be a JSONL file to append to. Received "
+        raise ValueError(f"--results should be a JSONL file to append to. Received "
                          f"{results!r}, a folder")  # fmt: skip
 
     def log(msg: str) -> None:

@@ -21,8 +21,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="train SB3 PPO on a learned reward and evaluate it on the true reward",
         description="ID is a DREX-* id, a model folder / .onnx file (with --env if the model "
         "names none), or a plain Gymnasium id (the oracle: PPO on the true reward). PPO uses "
-        "the RL Zoo's tuned settings for the env (rl-zoo3's ppo.yml, under its -v4 id), else "
-        "SB3 defaults plus VecNormalize; the record says which.",
+        "the RL Zoo's tuned settings for the env (rl-baselines3-zoo's hyperparams/ppo.yml, "
+        "under its -v4 id, recorded in the package), else SB3 defaults plus VecNormalize; "
+        "the record says which.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("target", metavar="ID", help="DREX id, model folder, or Gymnasium id")
@@ -36,39 +37,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--out", default=None, help="write the JSON record here")
     p.add_argument(
         "--save-policy", default=None, metavar="ZIP",
-        help="save the final PPO policy here (SB3 zip), the kept one (--select-every) as "
+        help="save the final PPO policy here (SB3 zip), the kept one (--ppo-tries) as "
         "<stem>.selected.zip, and their observation statistics as <stem>[.selected]"
         ".obs_norm.npz where PPO normalised them; gym_drex.bench.train.load_trained_policy "
         "reads them back",
     )  # fmt: skip
     p.add_argument(
         "--ppo", choices=("zoo", "sb3"), default="zoo",
-        help="PPO settings: the RL Zoo's tuned ones, or SB3 defaults + VecNormalize",
-    )  # fmt: skip
-    p.add_argument(
-        "--ppo-kwargs", default=None, metavar="JSON",
-        help='PPO arguments replacing the chosen settings\' ones, e.g. \'{"gamma": 0.999}\'',
-    )  # fmt: skip
-    p.add_argument(
-        "--select-every", type=int, default=None, metavar="N",
-        help="every N steps, and at the end, score the policy on the training reward and "
-        "also evaluate the best one (no true reward is read to choose it)",
-    )  # fmt: skip
-    p.add_argument("--select-episodes", type=int, default=5, metavar="K",
-                   help="deterministic episodes per --select-every check")  # fmt: skip
-    p.add_argument(
-        "--rescore-episodes", type=int, default=0, metavar="K",
-        help="after training, score the kept policy again on K episodes from starts no "
-        "check used; --ppo-tries then compares runs by that score (0: off; needs "
-        "--select-every)",
+        help="PPO settings: the RL Zoo's tuned ones for the env, or SB3 defaults + "
+        "VecNormalize",
     )  # fmt: skip
     p.add_argument(
         "--ppo-tries", type=int, default=1, metavar="K",
-        help="train K PPO runs (seeds seed, seed+1000, ...) and keep the one whose kept policy "
-        "scores best on the training reward; needs --select-every",
+        help="train K PPO runs (seeds seed, seed+1000, ...); each keeps the policy that "
+        "scores best on the learned reward in checks during training, rescored on fresh "
+        "starts, and the run with the best rescore is kept (no true reward is read to "
+        "choose; gym_drex.bench.scoring states the constants). The Hopper recipe uses 2",
     )  # fmt: skip
     p.add_argument("--workers", type=int, default=1, metavar="N",
-                   help="with --ppo-tries, run N of them at once (one process each)")  # fmt: skip
+                   help="with --ppo-tries, run N of the runs at once, one process each")
     p.add_argument("--progress", action="store_true", help="show SB3's progress bar")
     p.set_defaults(func=run)
 
@@ -81,9 +68,9 @@ def run(args: argparse.Namespace) -> int:
         >>> run(build_parser().parse_args(["train", "Pendulum-v1", "--workers", "2"]))
         Traceback (most recent call last):
         ...
-        ValueError: --workers 2 runs PPO tries side by side; it needs --ppo-tries 2 or more...
+        ValueError: --workers 2 runs PPO runs side by side; it needs --ppo-tries 2 or more...
     """
-    from gym_drex.cli.fit import import_env_modules, parse_env_kwargs, parse_json_object
+    from gym_drex.cli.fit import import_env_modules, parse_env_kwargs
 
     import_env_modules(args.env_module)
     from gym_drex.fit import require_torch
@@ -92,17 +79,12 @@ def run(args: argparse.Namespace) -> int:
     from gym_drex.bench.train import resolve_target, train_policy
 
     if args.workers > 1 and args.ppo_tries == 1:
-        raise ValueError(f"--workers {args.workers} runs PPO tries side by side; it needs "
+        raise ValueError(f"--workers {args.workers} runs PPO runs side by side; it needs "
                          f"--ppo-tries 2 or more. Received --ppo-tries 1")  # fmt: skip
     target = resolve_target(args.target, env=args.env, env_kwargs=parse_env_kwargs(args.env_kwargs))
     rec = train_policy(target, timesteps=args.timesteps, seed=args.seed,
                        eval_episodes=args.eval_episodes, out=args.out,
-                       progress=args.progress, save_policy=args.save_policy,
-                       ppo=args.ppo,
-                       ppo_kwargs=parse_json_object(args.ppo_kwargs, "--ppo-kwargs"),
-                       select_every=args.select_every,
-                       select_episodes=args.select_episodes,
-                       rescore_episodes=args.rescore_episodes,
+                       progress=args.progress, save_policy=args.save_policy, ppo=args.ppo,
                        ppo_tries=args.ppo_tries, workers=args.workers,
                        env_modules=args.env_module)  # fmt: skip
     ev = rec["eval"]
@@ -125,10 +107,9 @@ def run(args: argparse.Namespace) -> int:
 
 def _tries_line(rec: dict) -> str:
     tries = rec["ppo_tries"]
-    key = "rescore" if "rescore" in tries["tried"][0] else "score"
-    scores = ", ".join(f"seed {t['seed']}: {t[key]:.1f}" for t in tries["tried"])
+    scores = ", ".join(f"seed {t['seed']}: {t['rescore']:.1f}" for t in tries["tried"])
     return (
-        f"\nPPO runs tried (training-reward {key} of each kept policy): {scores}; "
+        f"\nPPO runs tried (training-reward rescore of each kept policy): {scores}; "
         f"kept seed {tries['kept_seed']} (the returns above are its)"
     )
 
@@ -137,8 +118,7 @@ def _selected_line(rec: dict) -> str:
     sel, ev = rec["selection"], rec["eval_selected"]
     return (
         f"\nkept the policy of step {sel['best_step']} (training-reward return "
-        f"{sel['best_mean']:.1f}"
-        + (f"; rescored on {sel['rescore']['episodes']} other starts: "
-           f"{sel['rescore']['mean']:.1f}" if "rescore" in sel else "")
-        + f"): true return {ev['true_mean']:.1f} +- {ev['true_std']:.1f}"
+        f"{sel['best_mean']:.1f}; rescored on {sel['rescore']['episodes']} other starts: "
+        f"{sel['rescore']['mean']:.1f}): true return {ev['true_mean']:.1f} +- "
+        f"{ev['true_std']:.1f}"
     )
