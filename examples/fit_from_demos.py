@@ -1,6 +1,6 @@
 """From demonstrations to a Gymnasium env with a learned reward, in four steps.
 
-1. Load demonstrations: a demos.npz file (the schema is in the README; make one with
+1. Load demonstrations: a demos.npz file (the schema is in docs/cli.md; make one with
    ``gym-drex demos``). By default, the repository's weak HalfCheetah demos.
 2. Learn a reward with D-REX: ``gym_drex.fit`` (behaviour cloning, noisy rollouts,
    automatic ranking, T-REX reward learning, ONNX export). No true reward is used.
@@ -44,7 +44,11 @@ parser.add_argument("--ppo-steps", type=int, default=None, help="PPO steps (defa
 parser.add_argument("--seed", type=int, default=0)
 args = parser.parse_args()
 ppo_steps = args.ppo_steps or (100_000 if args.full else 2048)
-torch.set_num_threads(1)  # small MLPs on CPU run fastest on one thread
+# One torch thread: the fit's nets and PPO's are small, and on a machine with few
+# cores torch's default thread pool costs more than it gives. Measured on a 2-core
+# machine (issue 34): 20k SB3 PPO steps took 408 s with torch's default threads, 48 s
+# with one. (gym_drex.fit runs on one thread anyway, which also keeps it reproducible.)
+torch.set_num_threads(1)
 
 # -- 1. Demonstrations. The true rewards in the file are only ever reported.
 demos = gym_drex.Demonstrations.load(args.demos)
@@ -52,7 +56,9 @@ print(f"demos: {demos}")
 if demos.returns is not None:
     print(f"  demonstrator's true returns: mean {demos.returns.mean():.1f}")
 
-# -- 2. D-REX. The tiny config keeps every stage but shrinks it to seconds.
+# -- 2. D-REX. The tiny config keeps every stage but shrinks its budget to seconds:
+# fewer noise levels, rollouts and pairs, short rollouts, few epochs. The method
+# itself (the preset's constants) is the same as in a full fit.
 if args.full:
     config = gym_drex.FitConfig(seed=args.seed)  # the improved preset, full size
 else:
@@ -62,14 +68,10 @@ else:
         rollouts_per_level=3,
         eval_rollouts_per_level=1,
         horizon=100,
-        snippet_length=20,
         n_pairs=300,
         n_val_pairs=60,
-        bc_hidden=(64, 64),
         bc_max_epochs=20,
-        reward_hidden=(64, 64),
         reward_max_epochs=3,
-        reward_lr=1e-3,
     )
 
 # A name of our own, so the new model cannot clash with a bundled DREX-<Env>-v0.

@@ -68,7 +68,12 @@ def main() -> None:
     args = parser.parse_args()
     timesteps = args.timesteps or (1_000_000 if args.full else 4096)
     eval_episodes = args.eval_episodes or (5 if args.full else 1)
-    torch.set_num_threads(1)  # small MLPs on CPU run fastest on one thread
+    # One torch thread: PPO's networks here are small, and on a machine with few cores
+    # torch's default thread pool spends more time synchronising than computing, and
+    # competes with the env workers for the cores. Measured on a 2-core machine
+    # (issue 34): 20k SB3 PPO steps took 408 s with torch's default threads, 48 s with
+    # one. Parallelism comes from the SubprocVecEnv worker processes instead.
+    torch.set_num_threads(1)
 
     # -- Envs: n worker processes, each running gym.make(ENV_ID).
     venv = make_vec_env(ENV_ID, n_envs=args.n_envs, seed=args.seed, vec_env_cls=SubprocVecEnv)
