@@ -295,3 +295,34 @@ def test_train_verb_ppo_tries(tmp_path, capsys, monkeypatch):
     assert f"kept seed {rec['ppo_tries']['kept_seed']}" in text
     assert " s summed over the runs, settings" in text and "rescored on 10 other starts" in text
     assert f"saved {tmp_path / 'pol.zip'}\n" in text and "pol.selected.obs_norm.npz" in text
+
+
+# --------------------------------------------------------------------- card settings
+def test_the_card_train_settings_are_the_default_and_flags_override(pendulum_model, tmp_path):
+    from gym_drex.bench.target import train_defaults
+
+    card = json.loads((pendulum_model / "card.json").read_text())
+    assert card["train"]["ppo"] == "zoo"  # Pendulum is continuing
+    folder = tmp_path / "m"
+    folder.mkdir()
+    for f in pendulum_model.iterdir():
+        (folder / f.name).write_bytes(f.read_bytes())
+    card["train"] = {**card["train"], "ppo": "sb3", "timesteps": 64}
+    (folder / "card.json").write_text(json.dumps(card))
+    target = resolve_target(str(folder))
+    assert train_defaults(target)["from"] == "the model card"
+    kw = dict(eval_episodes=1, ppo_kwargs=TINY_PPO["ppo_kwargs"])
+    rec = train_policy(target, **kw)
+    assert rec["timesteps"] == 64 and rec["ppo"]["source"].startswith("stable-baselines3")
+    assert rec["train_settings"] == {"timesteps": 64, "ppo": "sb3", "ppo_tries": 1,
+                                     "from": "the model card"}  # fmt: skip
+    rec = train_policy(target, timesteps=64, ppo="zoo", **kw)
+    assert rec["ppo"]["source"].startswith("rl-zoo3 2.9.2 hyperparams/ppo.yml")
+    assert rec["train_settings"]["from"] == "the model card, with timesteps, ppo given"
+
+
+def test_the_oracle_takes_the_settings_of_its_envs_kind():
+    from gym_drex.bench.target import train_defaults
+
+    assert train_defaults(resolve_target("Hopper-v5"))["ppo"] == "sb3"
+    assert train_defaults(resolve_target("Pendulum-v1"))["from"] == "the env's kind (continuing)"

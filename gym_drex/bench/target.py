@@ -15,7 +15,7 @@ from typing import Any
 
 import gymnasium as gym
 
-__all__ = ["Target", "resolve_target", "check_eval_env", "card_summary"]
+__all__ = ["Target", "resolve_target", "check_eval_env", "card_summary", "train_defaults"]
 
 
 @dataclass(frozen=True)
@@ -142,3 +142,27 @@ def check_eval_env(target: Target) -> None:
     finally:
         trained.close()
         standard.close()
+
+
+def train_defaults(target: Target) -> dict[str, Any]:
+    """The PPO settings ``gym-drex train`` uses for ``target`` unless told otherwise:
+    the model card's ``"train"`` entry, else (the oracle, or a card written before 1.0)
+    the settings for the base env's kind (:func:`gym_drex.fit.kinds.train_settings`).
+    ``"from"`` says which.
+
+    Example:
+        >>> d = train_defaults(resolve_target("Pendulum-v1"))
+        >>> d["ppo"], d["ppo_tries"], d["timesteps"], d["from"]
+        ('zoo', 1, 1000000, "the env's kind (continuing)")
+    """
+    from gym_drex.fit.kinds import train_settings
+
+    if target.reward_model is not None:
+        from gym_drex.reward_model import RewardModel
+
+        card = RewardModel.load(target.reward_model).card or {}
+        if isinstance(card.get("train"), dict):
+            return {**train_settings(target.base_env_id), **card["train"],
+                    "from": "the model card"}  # fmt: skip
+    settings = train_settings(target.base_env_id)
+    return {**settings, "from": f"the env's kind ({settings['kind']})"}

@@ -41,14 +41,20 @@ from gym_drex.bench.policy_files import (
 )
 from gym_drex.bench.ppo_settings import check_ppo_overrides, ppo_hyperparams
 from gym_drex.bench.scoring import EVAL_SEED, evaluate_policy, selection_callback
-from gym_drex.bench.target import Target, card_summary, check_eval_env, resolve_target
+from gym_drex.bench.target import (
+    Target,
+    card_summary,
+    check_eval_env,
+    resolve_target,
+    train_defaults,
+)
 from gym_drex.fit._mujoco import mujoco_warnings_once
 from gym_drex.fit.report import library_versions
 
 __all__ = [
     "train_policy", "resolve_target", "Target", "ppo_hyperparams", "check_ppo_overrides",
     "evaluate_policy", "load_trained_policy", "TrainedPolicy", "policy_paths",
-    "check_positive_int", "PPO_SEED_STRIDE",
+    "check_positive_int", "PPO_SEED_STRIDE", "train_defaults",
 ]  # fmt: skip
 
 #: Seed step between the PPO runs of ``train_policy(ppo_tries=K)``: run i is seeded
@@ -76,19 +82,24 @@ def check_positive_int(value: Any, name: str) -> int:
 def train_policy(
     target: Target,
     *,
-    timesteps: int,
+    timesteps: int | None = None,
     seed: int = 0,
     eval_episodes: int = 10,
     out: str | os.PathLike | None = None,
     progress: bool = False,
     save_policy: str | os.PathLike | None = None,
-    ppo: str = "zoo",
+    ppo: str | None = None,
     ppo_kwargs: dict[str, Any] | None = None,
-    ppo_tries: int = 1,
+    ppo_tries: int | None = None,
     workers: int = 1,
     env_modules: tuple[str, ...] | list[str] = (),
 ) -> dict[str, Any]:
     """Train SB3 PPO on ``target`` and evaluate it on the true reward.
+
+    ``timesteps``, ``ppo`` and ``ppo_tries`` left None come from
+    :func:`~gym_drex.bench.target.train_defaults`: the model card's ``"train"`` entry
+    (the settings its evidence was measured with), else the base env's kind; the
+    record's ``train_settings`` says what ran and where it came from.
 
     ``ppo`` picks the settings (``"zoo"`` or ``"sb3"``) and ``ppo_kwargs`` overrides
     single PPO arguments on top (see :func:`ppo_hyperparams`; for quick runs and
@@ -126,6 +137,9 @@ def train_policy(
     if not isinstance(target, Target):
         raise TypeError(f"`target` should be a Target, e.g. resolve_target({target!r}). "
                         f"Received {type(target).__name__} {target!r}")  # fmt: skip
+    asked = {"timesteps": timesteps, "ppo": ppo, "ppo_tries": ppo_tries}
+    defaults = train_defaults(target)
+    timesteps, ppo, ppo_tries = (defaults[k] if v is None else v for k, v in asked.items())
     check_positive_int(timesteps, "timesteps")
     check_positive_int(eval_episodes, "eval_episodes")
     check_positive_int(ppo_tries, "ppo_tries")
@@ -142,6 +156,11 @@ def train_policy(
     else:
         record = _train_tries(run, seed, ppo_tries, workers, tuple(env_modules), save_policy,
                               progress)  # fmt: skip
+    given = [k for k, v in asked.items() if v is not None]
+    record["train_settings"] = {
+        "timesteps": timesteps, "ppo": ppo, "ppo_tries": ppo_tries,
+        "from": defaults["from"] + (f", with {', '.join(given)} given" if given else ""),
+    }  # fmt: skip
     if out is not None:
         with atomic_write(out, "w") as f:
             json.dump(record, f, indent=2)

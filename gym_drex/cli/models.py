@@ -180,6 +180,15 @@ def _metrics(card: dict[str, Any]) -> str | None:
     return ", ".join(f"{name} {v:.3f}" for name, v in shown) or None
 
 
+def _train_line(model_id: str, train: Any) -> str | None:
+    """The ``gym-drex train`` command the card's PPO settings give, if it has them."""
+    if not isinstance(train, dict) or not isinstance(train.get("ppo"), str):
+        return None
+    tries = train.get("ppo_tries", 1)
+    flags = f"--ppo {train['ppo']}" + (f" --ppo-tries {tries}" if tries != 1 else "")
+    return f"  train:      gym-drex train {model_id} (runs {flags}, {train.get('timesteps')} steps)"
+
+
 def summary(entry: Any, backend: str | None = None) -> list[str]:
     """The lines ``gym-drex models info ID`` prints: a summary for people.
 
@@ -223,6 +232,7 @@ def summary(entry: Any, backend: str | None = None) -> list[str]:
         f"  files:      {files}",
         f"  needs:      {needs(entry.env_id) or 'nothing to install'}",
         f'  use:        gym.make("gym_drex:{entry.id}")',
+        _train_line(entry.id, card.get("train")),
         f"  the card:   gym-drex models info {entry.id} --json",
     ]
     return [line for line in lines if line is not None]

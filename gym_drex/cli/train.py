@@ -13,8 +13,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
     Example:
         >>> from gym_drex.cli import build_parser
-        >>> build_parser().parse_args(["train", "DREX-HalfCheetah-v0"]).timesteps
-        1000000
+        >>> build_parser().parse_args(["train", "DREX-HalfCheetah-v0"]).timesteps is None
+        True
     """
     p = sub.add_parser(
         "train",
@@ -31,7 +31,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--env-module", action="append", default=[], metavar="MODULE",
                    help="import MODULE first (registers custom envs); repeatable")  # fmt: skip
     p.add_argument("--env-kwargs", default=None, metavar="JSON", help="gym.make kwargs")
-    p.add_argument("--timesteps", type=int, default=1_000_000, help="PPO environment steps")
+    p.add_argument("--timesteps", type=int, default=None,
+                   help="PPO environment steps (default: the model card's, 1000000)")
     p.add_argument("--seed", type=int, default=0, help="seed of PPO and the evaluation")
     p.add_argument("--eval-episodes", type=int, default=10, help="true-reward episodes")
     p.add_argument("-o", "--out", default=None, help="write the JSON record here")
@@ -43,16 +44,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "reads them back",
     )  # fmt: skip
     p.add_argument(
-        "--ppo", choices=("zoo", "sb3"), default="zoo",
+        "--ppo", choices=("zoo", "sb3"), default=None,
         help="PPO settings: the RL Zoo's tuned ones for the env, or SB3 defaults + "
-        "VecNormalize",
+        "VecNormalize (default: the model card's; for a plain env id, sb3 where the env "
+        "can end an episode on falling, else zoo: docs/method.md, \"PPO settings\")",
     )  # fmt: skip
     p.add_argument(
-        "--ppo-tries", type=int, default=1, metavar="K",
+        "--ppo-tries", type=int, default=None, metavar="K",
         help="train K PPO runs (seeds seed, seed+1000, ...); each keeps the policy that "
         "scores best on the learned reward in checks during training, rescored on fresh "
         "starts, and the run with the best rescore is kept (no true reward is read to "
-        "choose; gym_drex.bench.scoring states the constants). The Hopper recipe uses 2",
+        "choose; gym_drex.bench.scoring states the constants). Default: the model card's (2 for a "
+        "fit with --still-pose, else 1)",
     )  # fmt: skip
     p.add_argument("--workers", type=int, default=1, metavar="N",
                    help="with --ppo-tries, run N of the runs at once, one process each")
@@ -76,12 +79,13 @@ def run(args: argparse.Namespace) -> int:
     from gym_drex.fit import require_torch
 
     require_torch()
-    from gym_drex.bench.train import resolve_target, train_policy
+    from gym_drex.bench.train import resolve_target, train_defaults, train_policy
 
-    if args.workers > 1 and args.ppo_tries == 1:
+    target = resolve_target(args.target, env=args.env, env_kwargs=parse_env_kwargs(args.env_kwargs))
+    tries = train_defaults(target)["ppo_tries"] if args.ppo_tries is None else args.ppo_tries
+    if args.workers > 1 and tries == 1:
         raise ValueError(f"--workers {args.workers} runs PPO runs side by side; it needs "
                          f"--ppo-tries 2 or more. Received --ppo-tries 1")  # fmt: skip
-    target = resolve_target(args.target, env=args.env, env_kwargs=parse_env_kwargs(args.env_kwargs))
     rec = train_policy(target, timesteps=args.timesteps, seed=args.seed,
                        eval_episodes=args.eval_episodes, out=args.out,
                        progress=args.progress, save_policy=args.save_policy, ppo=args.ppo,
@@ -92,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"{rec['variant']} PPO on {rec['target']} ({rec['timesteps']} steps, "
         f"{rec['times_s']['train']:.0f} s{' summed over the runs' if 'ppo_tries' in rec else ''}"
-        f", settings: {rec['ppo']['source']})\n"
+        f", settings: {rec['ppo']['source']}; from {rec['train_settings']['from']})\n"
         f"true return over {ev['episodes']} episodes: {ev['true_mean']:.1f} +- {ev['true_std']:.1f}"
         + (f"; learned return {sum(learned) / len(learned):.1f}" if learned else "")
         + (_tries_line(rec) if "ppo_tries" in rec else "")

@@ -2,7 +2,8 @@
 
 * card.json is the model's identity, read by the runtime: the env it rewards (id,
   kwargs, spaces, time limit), the reward convention, the offset and its rule, the
-  config that made it, the seed, headline metrics and the sha256 of model.onnx. Its
+  config that made it, the seed, headline metrics, the PPO settings ``gym-drex train``
+  uses for it (``train``, :mod:`gym_drex.fit.kinds`) and the sha256 of model.onnx. Its
   schema is :mod:`gym_drex._format`'s.
 * report.json is for people and benchmarks: time per stage, the stages' losses and
   accuracies, the held-out correlation with the true return (per noise level too),
@@ -27,6 +28,7 @@ import torch
 from gym_drex._format import space_to_json
 from gym_drex.demos import Demonstrations
 from gym_drex.fit.config import FitConfig
+from gym_drex.fit.kinds import train_settings
 from gym_drex.fit.preferences import SnippetBank, _flat_actions
 from gym_drex.fit.report import fidelity, idle_scores, library_versions
 from gym_drex.fit.reward_net import RewardEnsemble
@@ -176,6 +178,8 @@ def _card(
         },
         "fit_time_s": round(report["times_s"]["total"], 1),
         "gym_drex_version": _version(),
+        # the PPO settings `gym-drex train` uses for this model (gym_drex.fit.kinds)
+        "train": train_settings(meta["env_id"], still_pose=config.still_pose),
     }
     if command:
         card["command"] = command
