@@ -98,3 +98,24 @@ def test_the_readmes_commands_parse():
     for argv in commands:
         args = parser.parse_args(argv)  # argparse exits on an unknown flag or a bad value
         assert args.func is not None, argv
+
+
+def test_warnings_are_one_plain_line_each(monkeypatch, capsys):
+    import argparse
+    import warnings
+
+    from gym_drex import cli
+
+    def noisy(args: argparse.Namespace) -> int:
+        for _ in range(3):
+            warnings.warn("`out_dir` is odd; pass force=True", UserWarning, stacklevel=1)
+        return 0
+
+    parser = cli.build_parser()
+    monkeypatch.setattr(cli, "build_parser", lambda: parser)
+    parser.parse_args(["models", "list"])  # the verb's parser, whose func is replaced
+    sub = parser._subparsers._group_actions[0].choices["models"]
+    sub._subparsers._group_actions[0].choices["list"].set_defaults(func=noisy)
+    assert cli.main(["models", "list"]) == 0
+    err = capsys.readouterr().err
+    assert err == "gym-drex models: warning: `out_dir` is odd; pass force=True\n"

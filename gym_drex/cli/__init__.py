@@ -19,6 +19,7 @@ import argparse
 import importlib
 import re
 import sys
+import warnings
 
 __all__ = ["main", "build_parser", "cli_words"]
 
@@ -61,6 +62,10 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "func", None) is None:
         parser.print_help()
         return 2
+    if not getattr(args, "cli_options", None):  # for verbs that print library messages
+        args.cli_options = _options(parser, argv)
+    shown = warnings.showwarning
+    warnings.showwarning = _one_line_warnings(args.verb, args.cli_options)
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
@@ -76,6 +81,23 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"gym-drex {args.verb}: error: {_message(e, parser, argv)}", file=sys.stderr)
         return 1
+    finally:
+        warnings.showwarning = shown
+
+
+def _one_line_warnings(verb: str, options: dict[str, str]):
+    """A ``warnings.showwarning`` that prints each distinct warning once, as one plain
+    line in CLI words, without the source line Python adds (MuJoCo repeats its
+    notices for every env a run makes)."""
+    seen: set[str] = set()
+
+    def show(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
+        text = cli_words(str(message), options)
+        if text not in seen:
+            seen.add(text)
+            print(f"gym-drex {verb}: warning: {text}", file=sys.stderr)
+
+    return show
 
 
 # Python argument names whose CLI option has another name (`out_dir` is `-o/--out`).
