@@ -46,7 +46,7 @@ args = parser.parse_args()
 ppo_steps = args.ppo_steps or (100_000 if args.full else 2048)
 # One torch thread: the fit's nets and PPO's are small, and on a machine with few
 # cores torch's default thread pool costs more than it gives. Measured on a 2-core
-# machine (issue 34): 20k SB3 PPO steps took 408 s with torch's default threads, 48 s
+# machine: 20k SB3 PPO steps took 408 s with torch's default threads, 48 s
 # with one. (gym_drex.fit runs on one thread anyway, which also keeps it reproducible.)
 torch.set_num_threads(1)
 

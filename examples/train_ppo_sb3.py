@@ -70,8 +70,8 @@ def main() -> None:
     eval_episodes = args.eval_episodes or (5 if args.full else 1)
     # One torch thread: PPO's networks here are small, and on a machine with few cores
     # torch's default thread pool spends more time synchronising than computing, and
-    # competes with the env workers for the cores. Measured on a 2-core machine
-    # (issue 34): 20k SB3 PPO steps took 408 s with torch's default threads, 48 s with
+    # competes with the env workers for the cores. Measured on a 2-core machine:
+    # 20k SB3 PPO steps took 408 s with torch's default threads, 48 s with
     # one. Parallelism comes from the SubprocVecEnv worker processes instead.
     torch.set_num_threads(1)
 
