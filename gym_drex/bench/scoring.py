@@ -42,17 +42,23 @@ RESCORE_EPISODES = 10
 EVAL_SEED, SELECT_SEED, RESCORE_SEED = 10_000, 20_000, 30_000
 
 
+#: The parts of a MuJoCo locomotion env's true reward that its ``info`` reports
+#: (Gymnasium's v5 envs), summed per episode by :func:`evaluate_policy`: forward
+#: progress against the survival bonus tells a policy that walks from one that stands.
+REWARD_PARTS = ("reward_forward", "reward_survive", "reward_ctrl", "reward_contact")
+
+
 def _play(model, obs_normalizer, env: gym.Env, seed: int):
     """One deterministic episode of ``model`` in ``env``: yields ``(next obs, action,
-    reward)`` per step. ``obs_normalizer`` is a (frozen or training) VecNormalize or
-    None; its statistics are read, never updated."""
+    reward, info)`` per step. ``obs_normalizer`` is a (frozen or training) VecNormalize
+    or None; its statistics are read, never updated."""
     obs, _ = env.reset(seed=seed)
     done = False
     while not done:
         o = obs if obs_normalizer is None else obs_normalizer.normalize_obs(obs)
         action, _ = model.predict(o, deterministic=True)
-        obs, r, term, trunc, _ = env.step(action)
-        yield obs, action, r
+        obs, r, term, trunc, info = env.step(action)
+        yield obs, action, r, info
         done = term or trunc
 
 
@@ -70,18 +76,32 @@ def evaluate_policy(
         >>> ev = evaluate_policy(Still(), None, "Pendulum-v1", episodes=2, seed=0)
         >>> ev["episodes"], ev["lengths"], sorted(ev)[-3:]
         (2, [200, 200], ['true_mean', 'true_returns', 'true_std'])
+        >>> class Idle:  # Hopper without torque: it topples, most of its return is survival
+        ...     def predict(self, obs, deterministic=True):
+        ...         return np.zeros(3, np.float32), None
+        >>> parts = evaluate_policy(Idle(), None, "Hopper-v5", episodes=1, seed=0)["true_parts"]
+        >>> sorted(parts), abs(parts["reward_forward"][0]) < parts["reward_survive"][0]
+        (['reward_ctrl', 'reward_forward', 'reward_survive'], True)
+
+    ``true_parts`` (where the env's ``info`` reports them, as Gymnasium's MuJoCo v5
+    envs do) sums each of :data:`REWARD_PARTS` per episode, so a record tells a
+    policy that walks (``reward_forward``) from one that stands (``reward_survive``).
+    They are parts of the true reward: evaluation only, never read to choose.
     """
     from gym_drex.fit.rollouts import flatten_obs
     from gym_drex.reward_model import RewardModel
 
     rm = None if reward_model is None else RewardModel.load(reward_model)
     env = gym.make(env_id)
-    true, learned, lengths = [], [], []
+    true, learned, lengths, parts = [], [], [], {}
     try:
         for ep in range(episodes):
-            ret, lret, n = 0.0, 0.0, 0
-            for obs, action, r in _play(model, obs_normalizer, env, seed + ep):
+            ret, lret, n, part = 0.0, 0.0, 0, {}
+            for obs, action, r, info in _play(model, obs_normalizer, env, seed + ep):
                 ret += float(r)
+                for key in REWARD_PARTS:
+                    if key in info:
+                        part[key] = part.get(key, 0.0) + float(info[key])
                 if rm is not None:
                     s = flatten_obs(env.observation_space, obs)[None]
                     a = flatten_obs(env.action_space, action)[None] if rm.uses_action else None
@@ -90,6 +110,8 @@ def evaluate_policy(
             true.append(ret)
             learned.append(lret)
             lengths.append(n)
+            for key, value in part.items():
+                parts.setdefault(key, []).append(value)
     finally:
         env.close()
     return {
@@ -99,6 +121,9 @@ def evaluate_policy(
         "true_std": float(np.std(true)),
         "learned_returns": learned if rm is not None else None,
         "lengths": lengths,
+        # the true reward's parts per episode, where the env reports them (evaluation
+        # only): "reward_forward" is the forward progress, "reward_survive" the bonus
+        **({"true_parts": parts} if parts else {}),
     }
 
 
@@ -169,7 +194,7 @@ class _KeepBest(BaseCallback):
         out = []
         for ep in range(k):
             ret = 0.0
-            for _, _, r in _play(self.model, self.normalizer, self.env, first_seed + ep):
+            for _, _, r, _ in _play(self.model, self.normalizer, self.env, first_seed + ep):
                 ret += float(r)
                 self.env_steps += 1
             out.append(ret)
