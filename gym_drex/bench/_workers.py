@@ -10,14 +10,17 @@ importing each other.
 from __future__ import annotations
 
 import os
+import sys
 import threading
 import time
+import warnings
 
 __all__ = ["init_worker", "init_local_worker"]
 
 
 def init_worker() -> None:
-    """One torch thread in this process (PPO and the fit are faster so on small machines).
+    """One torch thread in this process (PPO and the fit are faster so on small machines),
+    and warnings printed as one line each, once.
 
     Example:
         >>> init_worker()
@@ -28,6 +31,20 @@ def init_worker() -> None:
     import torch
 
     torch.set_num_threads(1)
+    warnings.showwarning = _one_line  # a worker's log is read by people
+
+
+def _one_line(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
+    """Print a warning as one line, ``<Category>: <message>``, without the source line
+    Python adds (MuJoCo repeats its notices for every env a cell makes: each is shown
+    once a process)."""
+    text = f"{category.__name__}: {message}"
+    if text not in _SHOWN:
+        _SHOWN.add(text)
+        print(text, file=sys.stderr if file is None else file)
+
+
+_SHOWN: set[str] = set()
 
 
 def _exit_with_parent(parent: int, every_s: float = 2.0) -> None:
