@@ -1,7 +1,7 @@
 """Tiny ONNX reward models for tests, doctests and benchmarks.
 
-These build models with the ``onnx`` helper API (``pip install gym-drex[train]`` or
-``[dev]`` brings ``onnx``); the runtime itself never needs it.
+These build models with the ``onnx`` helper API (``pip install gym-drex[train]``
+brings ``onnx``); the runtime itself never needs it.
 """
 
 from __future__ import annotations

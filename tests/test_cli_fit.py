@@ -105,8 +105,10 @@ def test_warnings_are_plain_lines_after_the_bars_and_the_summary(
     lines = [x for x in tail.splitlines() if x.strip()]
     assert lines and all(x.startswith("gym-drex fit: warning: ") for x in lines)
     (idle,) = [x for x in lines if "1.25x" in x]
-    assert "refit with --still-pose, which ranks" in idle and "`" in idle  # `idle` stays
+    # Pendulum cannot fall: the advice is another seed, not the still-pose prior
+    assert "refit with another --seed" in idle and "still-pose" not in idle
+    assert "`" in idle  # report.json `idle` stays
     assert "warnings.warn" not in got.err and "stacklevel" not in got.err
     assert got.out.rstrip().endswith(f"wrote {tmp_path / 'o'}")
     report = json.loads((tmp_path / "o" / "report.json").read_text())
-    assert any("1.25x" in w and "still_pose=True" in w for w in report["warnings"])
+    assert any("1.25x" in w and "another `seed`" in w for w in report["warnings"])

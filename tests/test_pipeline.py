@@ -234,10 +234,11 @@ def test_a_reward_that_pays_for_doing_nothing_ends_with_a_warning(demos, monkeyp
     real = card._idle
     monkeypatch.setattr(card, "_idle", lambda *a: {**real(*a), "ratio": 1.25})
     with pytest.warns(FitWarning, match=r"pays 1.25x as much for holding the reset pose .* "
-                                        r"refit with `still_pose=True`"):  # fmt: skip
+                                        r"refit with another `seed`"):  # fmt: skip
         res = gym_drex.fit(demos, config=tiny_config())
     (text,) = [w for w in res.report["warnings"] if "1.25x" in w]
-    assert "random-action demos" in text
+    # Pendulum cannot fall, so the still-pose prior (measured on Hopper) is not advised
+    assert "random-action demos" in text and "still_pose" not in text
     monkeypatch.setattr(card, "_idle", lambda *a: {**real(*a), "ratio": 0.5})
     with warnings.catch_warnings():
         warnings.simplefilter("error", FitWarning)

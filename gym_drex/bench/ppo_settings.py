@@ -1,6 +1,6 @@
 """The PPO settings ``gym-drex train`` and the grids use: the RL Zoo's, or SB3's defaults.
 
-``ppo="zoo"`` (the default, Table 2's protocol) takes the RL Baselines3 Zoo's tuned
+``ppo="zoo"`` (Table 2's protocol, and a grid's default) takes the RL Baselines3 Zoo's tuned
 settings for the env, under its ``-v4`` id (``Hopper-v5`` -> ``Hopper-v4``); an env the
 zoo has no entry for gets SB3's defaults plus VecNormalize, as ``ppo="sb3"`` does for
 every env. The record of a run says which (``info["source"]``).

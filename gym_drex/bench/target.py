@@ -73,7 +73,8 @@ def resolve_target(
         model = RewardModel.load(path)
         base = env or model.env_id
         if not base:
-            raise ValueError(f"`env` is needed: {target!r} records no env id")
+            raise ValueError(f"`env` should name the base env of {target!r}: the model "
+                             f"records no env id, and env={env!r}")
         card_kwargs = (model.card or {}).get("env_kwargs", {})
         return Target(base, str(path), base, {**card_kwargs, **env_kwargs})
     import gym_drex  # noqa: F401  (registers the DREX ids)

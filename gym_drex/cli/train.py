@@ -20,11 +20,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "train",
         help="train SB3 PPO on a learned reward and evaluate it on the true reward",
         description="ID is a DREX-* id, a model folder / .onnx file (with --env if the model "
-        "names none), or a plain Gymnasium id (the oracle: PPO on the true reward). PPO uses "
-        "the RL Zoo's tuned settings for the env (rl-baselines3-zoo's hyperparams/ppo.yml, "
-        "under its -v4 id, recorded in the package), else SB3 defaults plus VecNormalize; "
-        "the record says which.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        "names none), or a plain Gymnasium id (the oracle: PPO on the true reward). PPO runs "
+        "the settings in the model card's train entry (SB3 defaults plus VecNormalize for "
+        "envs that can end an episode on falling, the RL Zoo's tuned settings elsewhere; a "
+        "plain env id gets the same rule); flags override them, and the record says what "
+        "ran.",
     )
     p.add_argument("target", metavar="ID", help="DREX id, model folder, or Gymnasium id")
     p.add_argument("--env", default=None, help="base env of a model folder that names none")
@@ -33,8 +33,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--env-kwargs", default=None, metavar="JSON", help="gym.make kwargs")
     p.add_argument("--timesteps", type=int, default=None,
                    help="PPO environment steps (default: the model card's, 1000000)")
-    p.add_argument("--seed", type=int, default=0, help="seed of PPO and the evaluation")
-    p.add_argument("--eval-episodes", type=int, default=10, help="true-reward episodes")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of PPO and the evaluation (default: 0)")
+    p.add_argument("--eval-episodes", type=int, default=10,
+                   help="true-reward episodes (default: 10)")
     p.add_argument("-o", "--out", default=None, help="write the JSON record here")
     p.add_argument(
         "--save-policy", default=None, metavar="ZIP",
@@ -84,8 +86,9 @@ def run(args: argparse.Namespace) -> int:
     target = resolve_target(args.target, env=args.env, env_kwargs=parse_env_kwargs(args.env_kwargs))
     tries = train_defaults(target)["ppo_tries"] if args.ppo_tries is None else args.ppo_tries
     if args.workers > 1 and tries == 1:
+        given = "" if args.ppo_tries is not None else " (the model card's)"
         raise ValueError(f"--workers {args.workers} runs PPO runs side by side; it needs "
-                         f"--ppo-tries 2 or more. Received --ppo-tries 1")  # fmt: skip
+                         f"--ppo-tries 2 or more. Received --ppo-tries 1{given}")  # fmt: skip
     rec = train_policy(target, timesteps=args.timesteps, seed=args.seed,
                        eval_episodes=args.eval_episodes, out=args.out,
                        progress=args.progress, save_policy=args.save_policy, ppo=args.ppo,

@@ -16,7 +16,7 @@ file, :mod:`~gym_drex.fit.card` card.json and report.json, and
 ...)``: the package's module object is callable and forwards to
 :func:`gym_drex.fit.pipeline.fit`. A subpackage named ``fit`` would otherwise replace a
 plain ``gym_drex.fit`` function the moment it is imported (Python binds a submodule to
-its parent's attribute), and the layout (DESIGN.md) names the folder ``fit/``.
+its parent's attribute), and the layout (docs/architecture.md) names the folder ``fit/``.
 
 Importing this package (and :mod:`~gym_drex.fit.config`) loads no torch, so
 ``gym-drex fit --help`` stays fast.

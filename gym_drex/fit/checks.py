@@ -161,7 +161,9 @@ def probe_env(
     return obs_space, act_space
 
 
-def idle_warning(idle: dict[str, Any] | None, still_pose: bool = False) -> str | None:
+def idle_warning(
+    idle: dict[str, Any] | None, still_pose: bool = False, terminating: bool = True
+) -> str | None:
     """The warning for a reward that pays as much for doing nothing as for the demos
     (report.json's ``idle`` ratio at least :data:`IDLE_WARNING_RATIO`), else None;
     ``still_pose``: whether the fit already ranked the still pose (then the advice
@@ -172,17 +174,20 @@ def idle_warning(idle: dict[str, Any] | None, still_pose: bool = False) -> str |
         (True, True)
         >>> print(idle_warning({"ratio": 1.3}))
         the learned reward pays 1.30x as much for holding the reset pose still as for ...
+        >>> "still_pose" in idle_warning({"ratio": 1.3}, terminating=False)
+        False
     """
     ratio = None if idle is None else idle.get("ratio")
     if ratio is None or not ratio >= IDLE_WARNING_RATIO:
         return None
-    prior = "" if still_pose else (", or refit with `still_pose=True`, which ranks holding "
-                                   "still below the demonstrator")  # fmt: skip
+    # the prior is measured to help only where an episode can end on falling (Hopper)
+    prior = "" if still_pose or not terminating else (
+        ", or with `still_pose=True`, which ranks holding still below the demonstrator")
     return (
         f"the learned reward pays {ratio:.2f}x as much for holding the reset pose still as "
         f"for the demonstrations' states (report.json `idle`), so PPO on it will likely "
         f"learn to do nothing. Check that the demos show the task (random-action demos "
-        f"give this) and record more or better ones{prior}"
+        f"give this) and record more or better ones, or refit with another `seed`{prior}"
     )
 
 

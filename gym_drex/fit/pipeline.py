@@ -53,6 +53,7 @@ from gym_drex.fit.checks import (
 )
 from gym_drex.fit.config import FitConfig, noise_for_actions, offset_for_env
 from gym_drex.fit.export import export_reward
+from gym_drex.fit.kinds import env_kind
 from gym_drex.fit.offset import apply_offset
 from gym_drex.fit.preferences import Pairs, SnippetBank, rank_pairs
 from gym_drex.fit.report import plot_report
@@ -297,7 +298,7 @@ def _export_and_report(
     train_fid = cards._fidelity(reward, rollouts, config.use_action, task.act_space)
     idle = cards._idle(reward, task.env_id, task.env_kwargs, task.demos, config.use_action,
                        config.seed)  # fmt: skip
-    useless = idle_warning(idle, config.still_pose)
+    useless = idle_warning(idle, config.still_pose, env_kind(task.env_id) == "terminating")
     if useless:
         warnings.warn(useless, FitWarning, stacklevel=2)
     times["total"] = sum(times.values())
