@@ -37,8 +37,9 @@ def test_the_committed_grids_are_what_1_0_reruns():
     assert sorted(g) == [
         "halfcheetah_default_fresh", "halfcheetah_still", "hopper_recipe_sb3_fresh2",
         "hopper_still_lifted_rescore_sb3_fresh", "hopper_still_sb3", "table2",
-        "table2_drex_released", "table2_drex_released_sb3", "table2_sb3", "table3", "tiny", "walker2d_baseline_fresh", "walker2d_default_fresh",
-        "walker2d_offset_floor", "walker2d_offset_lifted", "walker2d_still"]  # fmt: skip
+        "table2_drex_released", "table2_drex_released_sb3", "table2_sb3", "table3", "tiny",
+        "walker2d_baseline_fresh", "walker2d_default_fresh", "walker2d_offset_floor",
+        "walker2d_offset_lifted", "walker2d_still"]  # fmt: skip
     assert [c.key for c in g["tiny"].cells()] == [
         "Pendulum-v1/improved/epsilon/seed0", "Pendulum-v1/oracle/-/seed0"]
     t2, t3, sb3 = g["table2"], g["table3"], g["table2_sb3"]
