@@ -33,7 +33,7 @@ def main() -> None:
     from gym_drex.bench.train import resolve_target, train_policy
 
     # Rows written before the key held the model's sha (the 2x256 MLP Hopper reward of
-    # the first sessions) keep their old keys and never match a new one.
+    # 0.1.0) keep their old keys and never match a new one.
     done = {r["key"] for r in read_rows(RESULTS)}
     for seed in a.seeds:
         for terminate in (True, False):
