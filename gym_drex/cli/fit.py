@@ -102,8 +102,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="let the reward read the action too, R(s', a) instead of R(s')",
     )
-    options = {a.dest: a.option_strings[-1] for a in p._actions if a.option_strings}
-    p.set_defaults(func=run, cli_options=options)
+    p.set_defaults(func=run)  # gym_drex.cli.main puts the flag map in args.cli_options
 
 
 def config_from_args(args: argparse.Namespace) -> FitConfig:
